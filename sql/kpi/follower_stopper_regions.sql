@@ -13,7 +13,7 @@ WITH cav AS (
         headway AS gap,
         least(coalesce(leader_rel_speed, 0.0), 0.0) AS dv_minus
     FROM measured_samples
-    WHERE vehicle_type = 'av'
+    WHERE is_av
 ),
 classified AS (
     SELECT

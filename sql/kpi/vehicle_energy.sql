@@ -11,35 +11,46 @@
 --          Gallons go through wb_gallons_per_gram so diesel and gasoline convert correctly.
 -- Grain:   one row per (distribution_id, vehicle id).
 -- Inputs:  measured_samples, vehicle_models, vehicles; functions wb_sample_energy,
---          wb_gallons_per_gram.
+--          wb_fuel_rate_gps (the last sample's, per model), wb_gallons_per_gram.
 -- Params:  $dt_s [s] the run's step (run_extent), $min_distance_m [m], $min_samples [-],
 --          $meters_per_mile [m/mile].
 WITH sample_energy AS (
-    SELECT id, time_step, wb_sample_energy(speed, accel) AS e
+    SELECT vehicle_key, time_step, speed, accel, wb_sample_energy(speed, accel) AS e
     FROM measured_samples
 ),
 per_vehicle AS (
-    -- COLUMNS(e.*) expands to one aggregate per model, named after the model id.
+    -- COLUMNS(e.*) expands to one aggregate pair per model, named after the model id. The last
+    -- sample's fuel is taken out afterwards from its speed and acceleration (two arg_max for
+    -- the vehicle rather than one per model).
     SELECT
-        id,
+        vehicle_key,
+        arg_max(speed, time_step) AS last_speed,
+        arg_max(accel, time_step) AS last_accel,
         struct_pack(
-            fuel_g := (sum(COLUMNS(e.*).fuel_rate_gps) - arg_max(COLUMNS(e.*).fuel_rate_gps, time_step)) * $dt_s,
+            fuel_rate_sum_gps := sum(COLUMNS(e.*).fuel_rate_gps),
             infeasible_samples := count_if(COLUMNS(e.*).infeasible)
         )
     FROM sample_energy
-    GROUP BY id
+    GROUP BY vehicle_key
 ),
 per_model AS (
-    UNPIVOT per_vehicle ON COLUMNS(* EXCLUDE (id)) INTO NAME model_id VALUE energy
+    UNPIVOT per_vehicle ON COLUMNS(* EXCLUDE (vehicle_key, last_speed, last_accel)) INTO NAME model_id VALUE energy
 ),
 gallons AS (
     SELECT
-        id,
+        vehicle_key,
         model_id,
-        energy.fuel_g AS fuel_g,
-        energy.fuel_g * wb_gallons_per_gram(model_id) AS gallons,
-        energy.infeasible_samples AS infeasible_samples
-    FROM per_model
+        fuel_g,
+        fuel_g * wb_gallons_per_gram(model_id) AS gallons,
+        infeasible_samples
+    FROM (
+        SELECT
+            vehicle_key,
+            model_id,
+            (energy.fuel_rate_sum_gps - wb_fuel_rate_gps(model_id, last_speed, last_accel)) * $dt_s AS fuel_g,
+            energy.infeasible_samples AS infeasible_samples
+        FROM per_model
+    )
 )
 SELECT
     m.distribution_id,
@@ -56,5 +67,5 @@ SELECT
     v.follows_cav,
     (v.distance_m > $min_distance_m AND v.n_samples > $min_samples) AS counted
 FROM vehicle_models AS m
-JOIN gallons AS g ON g.id = m.id AND g.model_id = m.model_id
-JOIN vehicles AS v ON v.id = m.id
+JOIN gallons AS g ON g.vehicle_key = m.vehicle_key AND g.model_id = m.model_id
+JOIN vehicles AS v ON v.vehicle_key = m.vehicle_key

@@ -9,7 +9,7 @@
 WITH samples AS (
     SELECT headway, speed, accel,
            CASE WHEN speed > 0 THEN headway / speed END AS time_gap,
-           vehicle_type = 'av' AS is_av
+           is_av
     FROM measured_samples
 ),
 stats AS (

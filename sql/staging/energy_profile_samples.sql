@@ -21,10 +21,10 @@ WITH sample_power AS (
         s.speed,
         s.accel,
         s.lane_id,
-        s.edge_id,
+        s.edge_key,
         wb_power_w(m.model_id, s.speed, s.accel) AS power_w
     FROM measured_samples AS s
-    JOIN vehicle_models AS m ON m.id = s.id
+    JOIN vehicle_models AS m ON m.vehicle_key = s.vehicle_key
     WHERE m.distribution_id = $distribution_id
 )
 SELECT
@@ -38,7 +38,7 @@ SELECT
     coalesce(sum(power_w) OVER (w ROWS BETWEEN UNBOUNDED PRECEDING AND 1 PRECEDING), 0.0) * $dt_s
         AS cumulative_energy_j,
     coalesce(lag(lane_id) OVER w IS NOT NULL
-             AND lag(edge_id) OVER w IS NOT DISTINCT FROM edge_id
+             AND lag(edge_key) OVER w = edge_key
              AND lane_id <> lag(lane_id) OVER w, false) AS lane_change
 FROM sample_power
 WINDOW w AS (PARTITION BY vehicle_key ORDER BY time_step)

@@ -12,12 +12,12 @@
 -- Inputs:  measured_samples, vehicle_models; functions wb_fuel_rate_gps, wb_power_w, wb_infeasible.
 -- Params:  none.
 WITH vehicle_model_set AS (
-    SELECT DISTINCT id, model_id FROM vehicle_models
+    SELECT DISTINCT vehicle_key, id, vehicle_type, model_id FROM vehicle_models
 )
 SELECT
     m.model_id,
-    s.id,
-    s.vehicle_type,
+    m.id,
+    m.vehicle_type,
     s.time_step,
     s.x,
     s.speed,
@@ -26,4 +26,4 @@ SELECT
     wb_power_w(m.model_id, s.speed, s.accel) AS power_w,
     wb_infeasible(m.model_id, s.speed, s.accel) AS infeasible
 FROM measured_samples AS s
-JOIN vehicle_model_set AS m ON m.id = s.id
+JOIN vehicle_model_set AS m ON m.vehicle_key = s.vehicle_key

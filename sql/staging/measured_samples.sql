@@ -4,22 +4,26 @@
 --          The denoised acceleration is the first present of the noise-free commands, then the
 --          realised one (schema DENOISED_ACCEL_PREFERENCE): sensor and actuator noise must not
 --          inflate fuel.
+--          No string is stored: the vehicle, its leader and the edge are 64-bit hashes of their
+--          ids (vehicle_key, leader_key, edge_key), so this table is cheap to write and every
+--          later join, grouping and sort works on integers. vehicles maps vehicle_key back to the
+--          id and refuses a run in which two ids share a hash.
 -- Grain:   one row per vehicle per step with $warmup_s <= time_step <= $t_max_s and
 --          $x_min_m <= x <= $x_max_m.
 -- Inputs:  trajectory.
 -- Params:  $warmup_s [s], $t_max_s [s] end of the horizon, $x_min_m [m], $x_max_m [m].
 SELECT
-    id,
-    coalesce(vehicle_type, 'human') AS vehicle_type,
+    hash(id) AS vehicle_key,
+    coalesce(vehicle_type = 'av', false) AS is_av,
     time_step,
     x,
     speed,
     coalesce(target_accel_no_noise_with_failsafe, target_accel_no_noise_no_failsafe, realized_accel) AS accel,
     headway,
-    leader_id,
+    CASE WHEN leader_id IS NOT NULL THEN hash(leader_id) END AS leader_key,
     leader_rel_speed,
     lane_id,
-    edge_id,
+    hash(edge_id) AS edge_key,
     coalesce(distance, x) AS odometer
 FROM trajectory
 WHERE time_step >= $warmup_s

@@ -152,3 +152,42 @@ def test_a_view_with_parameters_is_refused(tmp_path):
         sqlrun.load(sqlrun.Step("staging", "bad", "view"), tmp_path)
     with pytest.raises(KeyError, match=r"\$x"):
         sqlrun.load(sqlrun.Step("staging", "bad"), tmp_path).bind({})
+
+
+def _vehicles_step():
+    return next(s for s in RUN_ORDER if s.relation == "vehicles")
+
+
+def _measured_and_crossings(con, keys: list[int]) -> None:
+    """Two measured samples per key and one domain crossing per id, built by hand."""
+    con.execute("CREATE TEMP TABLE measured_samples (vehicle_key UBIGINT, is_av BOOLEAN, time_step DOUBLE, "
+                "leader_key UBIGINT, odometer DOUBLE)")
+    con.execute("CREATE TEMP TABLE domain_crossings (id VARCHAR, vehicle_key UBIGINT, vehicle_type VARCHAR, "
+                "entry_time_s DOUBLE, exit_time_s DOUBLE)")
+    for n, key in enumerate(keys):
+        con.execute("INSERT INTO measured_samples VALUES (?, false, 0.0, NULL, 0.0), (?, false, 1.0, NULL, 5.0)",
+                    [key, key])
+        con.execute("INSERT INTO domain_crossings VALUES (?, ?, 'human', 0.0, 1.0)", [f"veh_{n}", key])
+
+
+def test_vehicles_maps_each_key_back_to_its_id():
+    con = duckdb.connect()
+    try:
+        _measured_and_crossings(con, [11, 22])
+        sqlrun.create(con, sqlrun.load(_vehicles_step()), {})
+        rows = con.execute("SELECT vehicle_key, id, distance_m FROM vehicles ORDER BY vehicle_key").fetchall()
+    finally:
+        con.close()
+    assert rows == [(11, "veh_0", 5.0), (22, "veh_1", 5.0)]
+
+
+def test_two_ids_sharing_a_vehicle_key_fail_the_run_naming_the_id():
+    # measured_samples stores hash(id); should two ids of a run ever collide, vehicles refuses the
+    # run instead of merging two vehicles. A collision is built by hand: both ids get key 7.
+    con = duckdb.connect()
+    try:
+        _measured_and_crossings(con, [7, 7])
+        with pytest.raises(duckdb.Error, match=r"vehicle id 'veh_[01]' shares its 64-bit hash"):
+            sqlrun.create(con, sqlrun.load(_vehicles_step()), {})
+    finally:
+        con.close()
