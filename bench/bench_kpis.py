@@ -3,7 +3,8 @@
 Generates a synthetic run shaped like the seed paper's I-210 case (5 lanes, 2581 m of road,
 1920 s at 0.4 s, about 5 M rows, 5 % CAVs) as Parquet in the trajectory schema, then times
 
-- the baseline: DuckDB summing a few columns of the file (what just reading it costs), and
+- the baseline: DuckDB summing a few columns of the file (what just reading it costs),
+- a second baseline: DuckDB reading every column the KPIs read (count of each), and
 - ``compute_kpis`` on it with the ``i210-5lane-v1`` scenario (all relations, all distributions),
 
 and prints both wall times and their ratio. The traffic is kinematically consistent per vehicle
@@ -139,6 +140,28 @@ def scan_seconds(path: Path) -> tuple[float, float]:
         con.close()
 
 
+#: The columns of the file that the KPI queries read (``sql/staging``): what a scan must decode at
+#: the least to compute them.
+KPI_COLUMNS = ("time_step", "id", "x", "speed", "headway", "leader_id", "leader_rel_speed",
+               "target_accel_no_noise_with_failsafe", "target_accel_no_noise_no_failsafe", "realized_accel",
+               "lane_id", "edge_id", "distance", "vehicle_type")
+
+
+def scan_kpi_columns_seconds(path: Path) -> tuple[float, float]:
+    """Wall and CPU time [s] of DuckDB reading every column the KPIs read: the sum of each number and
+    the total byte length of each string, which decode every value (a bare count or max would be
+    answered from the Parquet statistics)."""
+    strings = {f.name for f in SCHEMA if pa.types.is_string(f.type)}
+    aggregates = ", ".join(f"sum(strlen({c}))" if c in strings else f"sum({c})" for c in KPI_COLUMNS)
+    con = duckdb.connect()
+    try:
+        start, cpu = time.perf_counter(), time.process_time()
+        con.sql(f"SELECT {aggregates} FROM read_parquet($p)", params={"p": str(path)}).fetchall()
+        return time.perf_counter() - start, time.process_time() - cpu
+    finally:
+        con.close()
+
+
 def _timed_other(path: Path, scenario, sql_dir: Path) -> tuple[float, float, float]:
     """Wall and CPU time [s] of ``compute_kpis`` with the queries of ``sql_dir``, and its mpg."""
     start, cpu = time.perf_counter(), time.process_time()
@@ -169,15 +192,17 @@ def main() -> None:
         empty = Path(tmp) / "empty.parquet"
         pq.write_table(SCHEMA.empty_table(), empty)
         compute_kpis(empty, scenario)
-        scans, kpis, others = [], [], []
+        scans, column_scans, kpis, others = [], [], [], []
         for _ in range(max(1, args.repeat)):
             scans.append(scan_seconds(path))
+            column_scans.append(scan_kpi_columns_seconds(path))
             start, cpu = time.perf_counter(), time.process_time()
             result = compute_kpis(path, scenario)
             kpis.append((time.perf_counter() - start, time.process_time() - cpu, result.timings_s))
             if args.compare_sql:
                 others.append(_timed_other(path, scenario, args.compare_sql))
         scan = min(scans)
+        column_scan = min(column_scans)
         kpi = min(kpis, key=lambda k: k[0])
         print("per relation (wall s, best run; views are paid by their readers):")
         for relation, seconds in sorted(kpi[2].items(), key=lambda item: -item[1]):
@@ -187,10 +212,14 @@ def main() -> None:
         load = os.getloadavg()[0]
         print(f"machine: {os.cpu_count()} cores, load average {load:.1f} over the last minute")
         print(f"baseline scan (count, sums, distinct ids): {scan[0]:.2f} s wall, {scan[1]:.2f} s CPU")
+        print(f"scan of the {len(KPI_COLUMNS)} columns the KPIs read: {column_scan[0]:.2f} s wall, "
+              f"{column_scan[1]:.2f} s CPU")
         print(f"compute_kpis, all relations, {len(result.summary['fuel_economy_mpg'])} distributions: "
               f"{kpi[0]:.2f} s wall, {kpi[1]:.2f} s CPU")
         print(f"ratio compute_kpis / scan: {kpi[0] / scan[0]:.1f}x wall, {kpi[1] / scan[1]:.1f}x CPU"
               "   (goal: < 10 s and < 3x)")
+        print(f"ratio compute_kpis / scan of the KPI columns: {kpi[0] / column_scan[0]:.1f}x wall, "
+              f"{kpi[1] / column_scan[1]:.1f}x CPU")
         print(f"fleet-mix-v1 network mpg {result.summary['fuel_economy_mpg']['fleet-mix-v1']:.2f}, "
               f"throughput {result.summary['throughput_veh_per_hour']:.0f} veh/h, "
               f"vehicles counted {result.summary['vehicles_counted']}")
