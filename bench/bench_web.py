@@ -6,17 +6,25 @@ rest recorded through the same run-state path with varied KPIs), serves it with
 system`` installs it), a C load generator in a separate process, so that the generator does not
 compete with the server for the interpreter:
 
-- p50 / p99 latency at 50 concurrent connections of ``/healthz`` (the baseline: the cheapest
-  answer this server can give), the leaderboard JSON (gzip, as browsers ask for it; identity;
-  and a revalidation with ``If-None-Match``) and the leaderboard page, each with its ratio to
-  ``/healthz`` measured in the same run (the ratio is what carries over between machines);
+- p50 / p99 latency at 50 concurrent connections of ``/healthz`` (a FastAPI route returning a
+  constant: what any request through FastAPI costs), the leaderboard JSON (gzip, as browsers
+  ask for it; identity; and a revalidation with ``If-None-Match``) and the leaderboard page,
+  each with its ratio to ``/healthz`` measured in the same run (the ratio is what carries over
+  between machines);
+- the gzipped JSON and the page from a second server with the fast path for cached reads off
+  (``WAVEBENCH_FAST_READS=false``: every request through the FastAPI routes), the baseline the
+  fast path (web/fastpath.py) is compared with in the same run;
 - the same for one connection: the server's own time per request, without queueing;
 - the bytes a run page of an I-210 run loads (its JSON, one lane's time-space diagram and the
   other plots, plus the same for its baseline), decoded and on the wire.
 
+``--hogs N`` runs N busy-looping processes during the load (background load on the 2 cores);
+``--workers N`` serves with ``wavebench serve --workers N``.
+
 Goals: p99 < 50 ms for the JSON at 50 clients; run page data < 2 MB.
 
-Run: ``.venv/bin/python bench/bench_web.py [--runs 1000] [--clients 50] [--duration 10] [--reuse DIR]``
+Run: ``.venv/bin/python bench/bench_web.py [--runs 1000] [--clients 50] [--duration 10] [--hogs N]
+[--workers N] [--reuse DIR]``
 """
 
 from __future__ import annotations
@@ -114,12 +122,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(data_dir: Path) -> tuple[subprocess.Popen, str]:
+def start_server(data_dir: Path, fast_reads: bool = True, workers: int = 1) -> tuple[subprocess.Popen, str]:
+    """``wavebench serve`` on a free loopback port; ``fast_reads=False`` turns off web/fastpath.py."""
     port = _free_port()
     exe = Path(sys.executable).with_name("wavebench")
+    env = {**os.environ, "LIBSUMO_AS_TRACI": "quiet", "WAVEBENCH_FAST_READS": str(fast_reads).lower()}
     proc = subprocess.Popen([str(exe), "serve", "--port", str(port), "--data", str(data_dir), "--no-consumer",
-                             "--log-level", "warning"], stderr=subprocess.PIPE, stdout=subprocess.PIPE,
-                            text=True, env={**os.environ, "LIBSUMO_AS_TRACI": "quiet"})
+                             "--workers", str(workers), "--log-level", "warning"], stderr=subprocess.PIPE, stdout=subprocess.PIPE,
+                            text=True, env=env)
     line = proc.stdout.readline()  # printed just before uvicorn binds
     if "leaderboard on" not in line:
         proc.kill()
@@ -195,6 +205,24 @@ def page_data_bytes(url: str, run_id: str, baseline_id: str) -> dict[str, tuple[
     return sizes
 
 
+def warm(cases: dict[str, tuple[str, dict[str, str]]], workers: int) -> None:
+    """Requests for each case, so that the load below only hits warm caches; fails on a bad status.
+
+    Each request has its own connection; with several workers, several of them, so that the
+    kernel hands one to every worker (a cold worker renders on its first read)."""
+    for label, (target, headers) in cases.items():
+        for _ in range(1 if workers == 1 else 8 * workers):
+            status = httpx.get(target, headers=headers, timeout=60).status_code
+            if status != (304 if "If-None-Match" in headers else 200):
+                raise SystemExit(f"{label}: HTTP {status}")
+
+
+def start_hogs(n: int, seconds: float) -> list[subprocess.Popen]:
+    """``n`` busy-looping processes (background load), each ending by itself after ``seconds``."""
+    loop = f"import time\nend = time.monotonic() + {seconds}\nwhile time.monotonic() < end:\n    pass\n"
+    return [subprocess.Popen([sys.executable, "-c", loop]) for _ in range(n)]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", type=int, default=1000)
@@ -203,9 +231,13 @@ def main() -> None:
     # One wrk thread drives 50 connections easily (epoll); on 2 cores a second one would take
     # the server's core and measure the scheduler instead of the server.
     parser.add_argument("--threads", type=int, default=1, help="wrk threads at many connections")
+    parser.add_argument("--hogs", type=int, default=0,
+                        help="busy-looping processes to run during the load (background load)")
+    parser.add_argument("--workers", type=int, default=1, help="server processes (`wavebench serve --workers`)")
     parser.add_argument("--reuse", type=Path, default=None,
                         help="keep the built store in this directory and reuse it on the next run")
     args = parser.parse_args()
+    one_s = max(args.duration // 2, 1)
     with tempfile.TemporaryDirectory(prefix="bench-web-") as tmp:
         data_dir = (args.reuse or Path(tmp)) / "data"
         marker = data_dir.parent / "i210-runs.txt"
@@ -214,10 +246,11 @@ def main() -> None:
         else:
             i210, i210_base = build_store(data_dir, args.runs)
             marker.write_text(f"{i210} {i210_base}")
-        proc, url = start_server(data_dir)
+        gzip = {"Accept-Encoding": "gzip"}
+        hogs: list[subprocess.Popen] = []
+        proc, url = start_server(data_dir, workers=args.workers)
         try:
             board = f"{url}/api/leaderboard/{SCENARIO}"
-            gzip = {"Accept-Encoding": "gzip"}
             first = httpx.get(board, headers=gzip, timeout=60)  # renders the leaderboard once
             first.raise_for_status()
             rows = len(first.json()["rows"])
@@ -228,30 +261,48 @@ def main() -> None:
                 "JSON 304": (board, {**gzip, "If-None-Match": first.headers["etag"]}),
                 "page": (f"{url}/leaderboard/{SCENARIO}", gzip),
             }
-            for label, (target, headers) in cases.items():  # warm every cache the runs below hit
-                status = httpx.get(target, headers=headers, timeout=60).status_code
-                if status != (304 if "If-None-Match" in headers else 200):
-                    raise SystemExit(f"{label}: HTTP {status}")
+            warm(cases, args.workers)
+            hogs = start_hogs(args.hogs, 8 * args.duration + 4 * one_s + 60)
             load_before = os.getloadavg()[0]
             many = {label: wrk(target, args.clients, args.duration, headers, args.threads)
                     for label, (target, headers) in cases.items()}
-            one = {label: wrk(cases[label][0], 1, max(args.duration // 2, 1), cases[label][1])
-                   for label in ("healthz", "JSON gzip", "page")}
+            one = {label: wrk(cases[label][0], 1, one_s, cases[label][1]) for label in ("healthz", "JSON gzip", "page")}
             sizes = page_data_bytes(url, i210, i210_base)
         finally:
             proc.terminate()
             proc.communicate(timeout=30)
+        # The same requests answered by the FastAPI routes alone (web/fastpath.py off): the
+        # baseline the fast path is measured against, in the same run.
+        proc, url = start_server(data_dir, fast_reads=False, workers=args.workers)
+        try:
+            routed = {"JSON gzip, routes": (f"{url}/api/leaderboard/{SCENARIO}", gzip),
+                      "page, routes": (f"{url}/leaderboard/{SCENARIO}", gzip)}
+            warm(routed, args.workers)
+            for label, (target, headers) in routed.items():
+                many[label] = wrk(target, args.clients, args.duration, headers, args.threads)
+            one["JSON gzip, routes"] = wrk(routed["JSON gzip, routes"][0], 1, one_s, gzip)
+        finally:
+            proc.terminate()
+            proc.communicate(timeout=30)
+            for hog in hogs:
+                hog.terminate()
+                hog.wait(timeout=30)
     print(f"\n{rows} ranked runs; load average {load_before:.1f} before the load, "
           f"{os.getloadavg()[0]:.1f} after, on {os.cpu_count()} cores; wrk {args.threads} threads, "
-          f"{args.duration} s per endpoint")
+          f"{args.duration} s per endpoint; {args.hogs} busy processes beside; "
+          f"{args.workers} server process{'es' if args.workers > 1 else ''}")
     for title, results in ((f"{args.clients} concurrent connections", many), ("one connection", one)):
         base = results["healthz"]
         print(f"\n{title}")
-        print(f"{'endpoint':<14} {'requests':>9} {'req/s':>8} {'p50 ms':>8} {'p99 ms':>8} "
+        print(f"{'endpoint':<18} {'requests':>9} {'req/s':>8} {'p50 ms':>8} {'p99 ms':>8} "
               f"{'p50/healthz':>12} {'p99/healthz':>12}")
         for label, r in results.items():
-            print(f"{label:<14} {r.requests:>9} {r.rate:>8.0f} {r.p50_ms:>8.2f} {r.p99_ms:>8.2f} "
+            print(f"{label:<18} {r.requests:>9} {r.rate:>8.0f} {r.p50_ms:>8.2f} {r.p99_ms:>8.2f} "
                   f"{r.p50_ms / base.p50_ms:>12.1f} {r.p99_ms / base.p99_ms:>12.1f}")
+    fast, slow = many["JSON gzip"], many["JSON gzip, routes"]
+    print(f"\nfast path / routes, JSON gzip at {args.clients} connections: throughput "
+          f"{fast.rate / slow.rate:.1f}x, p50 {fast.p50_ms / slow.p50_ms:.2f}x, p99 {fast.p99_ms / slow.p99_ms:.2f}x; "
+          f"one connection p50 {one['JSON gzip'].p50_ms / one['JSON gzip, routes'].p50_ms:.2f}x")
     total, wire = (sum(v[i] for v in sizes.values()) for i in (0, 1))
     print("\nI-210 run page data:")
     print(f"  {'':<32} {'decoded kB':>10} {'wire kB':>9}")

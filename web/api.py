@@ -17,7 +17,9 @@ from pipeline.errors import InvalidInput
 from pipeline.service import DEFAULT_DISTRIBUTION, Pipeline
 from web import plots, views
 from web.auth import Principal, require_admin, require_submitter
+from web.cache import RenderCache
 from web.conditional import cached_response
+from web.fastpath import PASS, CachedRead
 from web.models import (
     Accepted,
     Comparison,
@@ -64,7 +66,7 @@ def create_router() -> APIRouter:
         # synchronised first (store listings) and misses render (~0.3 s), both in a thread.
         pipeline = _pipeline(request)
         cache = request.app.state.leaderboards
-        key = (scenario_id, distribution)
+        key = _leaderboard_key(scenario_id, distribution)
         if pipeline.store.remote:
             revision = await run_in_threadpool(views.revision, pipeline)
         else:
@@ -155,6 +157,22 @@ def create_router() -> APIRouter:
 
     plots.add_routes(router, _pipeline, _NOT_FOUND)
     return router
+
+
+def _leaderboard_key(scenario_id: str, distribution: str) -> tuple[str, str]:
+    return scenario_id, distribution
+
+
+def fast_leaderboard(pipeline: Pipeline, cache: RenderCache) -> CachedRead:
+    """The leaderboard route's cache hits, for :class:`web.fastpath.FastReads` to answer."""
+
+    def fingerprint() -> object:
+        # A remote store must be listed to know its revision: that is the route's job, in a thread.
+        return PASS if pipeline.store.remote else views.revision(pipeline)
+
+    return CachedRead(name="leaderboard", prefix="/api/leaderboard/", cache=cache, key=_leaderboard_key,
+                      fingerprint=fingerprint, param="distribution", default=DEFAULT_DISTRIBUTION,
+                      media_type="application/json")
 
 
 def _run_ids(text: str) -> list[str]:

@@ -8,6 +8,7 @@ accepts uploads, processes them and serves the results.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -16,18 +17,35 @@ from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
+from starlette.types import Receive, Scope, Send
 
 from pipeline.service import Pipeline, create_pipeline
 from web import api, errors, pages, vendor
 from web.auth import TokenStore
 from web.cache import RenderCache
+from web.fastpath import FastReads
 from web.models import ErrorResponse
 from web.settings import WebSettings
 
 _HERE = Path(__file__).parent
 
 
-def create_app(settings: WebSettings | None = None, pipeline: Pipeline | None = None) -> FastAPI:
+class LeaderboardApp(FastAPI):
+    """FastAPI with :class:`web.fastpath.FastReads` asked first, in front of all middleware.
+
+    Attributes:
+        fast_reads: answers fresh cache hits of the hot reads; None sends everything through
+            FastAPI.
+    """
+
+    fast_reads: FastReads | None = None
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if self.fast_reads is None or not await self.fast_reads.answer(scope, send):
+            await super().__call__(scope, receive, send)
+
+
+def create_app(settings: WebSettings | None = None, pipeline: Pipeline | None = None) -> LeaderboardApp:
     """Build the web app.
 
     Args:
@@ -36,8 +54,9 @@ def create_app(settings: WebSettings | None = None, pipeline: Pipeline | None = 
             ``settings`` when None.
 
     Returns:
-        The FastAPI application, with ``app.state.pipeline``, ``app.state.tokens`` and
-        ``app.state.settings`` set.
+        The FastAPI application, with ``app.state.pipeline``, ``app.state.tokens``,
+        ``app.state.settings`` and ``app.state.fast_read_hits`` (answers sent by
+        :mod:`web.fastpath`, by read) set.
     """
     settings = settings or WebSettings()
     owned = pipeline is None
@@ -55,7 +74,7 @@ def create_app(settings: WebSettings | None = None, pipeline: Pipeline | None = 
             if owned:
                 pipeline.close()
 
-    app = FastAPI(
+    app = LeaderboardApp(
         title="wavebench leaderboard",
         summary="Upload traffic trajectories, rank CAV controllers by fleet fuel economy, plot the waves.",
         version="1",
@@ -69,6 +88,11 @@ def create_app(settings: WebSettings | None = None, pipeline: Pipeline | None = 
     app.state.leaderboards = RenderCache()
     app.state.pages = RenderCache()  # pages without catalog data, rendered once
     app.state.templates = Jinja2Templates(directory=_HERE / "templates")
+    app.state.fast_read_hits = Counter()
+    if settings.fast_reads:
+        app.fast_reads = FastReads([api.fast_leaderboard(pipeline, app.state.leaderboards),
+                                    pages.fast_leaderboard_page(app.state.pages)],
+                                   hits=app.state.fast_read_hits, pass_origin=bool(settings.cors_origins))
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET"])
     errors.install(app)

@@ -24,7 +24,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Hashable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +48,9 @@ class Rendered:
     gzipped: bytes
     etag: str
     gzip_etag: str
+    #: Ready-to-send answers built from this body (:func:`web.conditional.wire`), by choice of
+    #: encoding, 304 and media type; filled on first use, gone with the entry.
+    wires: dict = field(default_factory=dict, compare=False, repr=False)
 
     @classmethod
     def of(cls, body: bytes) -> Rendered:
@@ -98,6 +101,18 @@ class RenderCache:
             self._entries.pop(key, None)
         finally:
             lock.release()
+
+    def fresh(self, key: Hashable, fingerprint: Hashable) -> Rendered | None:
+        """The cached body for ``key`` when its fingerprint matches and it is younger than
+        ``max_age_s``, else None; never blocks, never renders, never starts a refresh.
+
+        What :mod:`web.fastpath` answers from: anything else (a miss, an old entry, an error)
+        is left to the route, which owns rendering and refreshing.
+        """
+        entry = self._entries.get(key)
+        if entry is None or entry.fingerprint != fingerprint or time.monotonic() - entry.made_at > self.max_age_s:
+            return None
+        return entry.rendered
 
     def peek(self, key: Hashable, fingerprint: Hashable, render: Callable[[], bytes]) -> Rendered | None:
         """The cached body for ``key`` when its fingerprint matches, else None; never blocks.

@@ -9,6 +9,8 @@ when the client accepts it: 50 kB instead of 0.5 MB for 1,000 runs.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from fastapi import Request, Response
 
 from web.cache import Rendered
@@ -58,9 +60,38 @@ def cached_response(request: Request, rendered: Rendered, media_type: str = "app
     Either encoding's ETag counts as a match, since both name the same content.
     """
     gzipped = accepts_gzip(request.headers.get("accept-encoding", ""))
+    not_modified = etag_matches(request.headers.get("if-none-match", ""), (rendered.etag, rendered.gzip_etag))
+    return _response(rendered, gzipped, not_modified, media_type)
+
+
+def wire(rendered: Rendered, gzipped: bool, not_modified: bool, media_type: str) -> Wire:
+    """What :func:`cached_response` sends for this choice, built once per rendered body.
+
+    :mod:`web.fastpath` sends these bytes itself; building them with the very code the routes
+    use keeps both answers identical, header for header.
+    """
+    choice = (gzipped, not_modified, media_type)
+    found = rendered.wires.get(choice)
+    if found is None:
+        response = _response(rendered, gzipped, not_modified, media_type)
+        found = rendered.wires[choice] = Wire(response.status_code, tuple(response.raw_headers),
+                                              bytes(response.body))
+    return found
+
+
+@dataclass(frozen=True)
+class Wire:
+    """A ready-to-send answer: status, raw ASGI headers and body."""
+
+    status: int
+    headers: tuple[tuple[bytes, bytes], ...]
+    body: bytes
+
+
+def _response(rendered: Rendered, gzipped: bool, not_modified: bool, media_type: str) -> Response:
     etag = rendered.gzip_etag if gzipped else rendered.etag
     headers = {**_CACHE_HEADERS, "ETag": etag}
-    if etag_matches(request.headers.get("if-none-match", ""), (rendered.etag, rendered.gzip_etag)):
+    if not_modified:
         return Response(status_code=304, headers=headers)
     if gzipped:
         return Response(rendered.gzipped, media_type=media_type, headers={**headers, "Content-Encoding": "gzip"})

@@ -11,7 +11,9 @@ from pipeline.service import DEFAULT_DISTRIBUTION
 from sim.scenarios import SCENARIOS
 from web import views
 from web.api import MAX_COMPARED
+from web.cache import RenderCache
 from web.conditional import cached_response
+from web.fastpath import CachedRead
 
 
 def _page(request: Request, template: str, json_url: str | None, **context) -> HTMLResponse:
@@ -50,7 +52,7 @@ def create_router() -> APIRouter:
 
         if distribution not in {d.id for d in known}:  # not cached: the key space stays bounded
             return HTMLResponse(render())
-        rendered = request.app.state.pages.get(("leaderboard", scenario_id, distribution), None, render)
+        rendered = request.app.state.pages.get(_page_key(scenario_id, distribution), None, render)
         return cached_response(request, rendered, media_type="text/html; charset=utf-8")
 
     @router.get("/runs/{run_id}", response_class=HTMLResponse)
@@ -70,3 +72,14 @@ def create_router() -> APIRouter:
         return _page(request, "submit.html", "/api/scenarios", scenarios=list(SCENARIOS.values()))
 
     return router
+
+
+def _page_key(scenario_id: str, distribution: str) -> tuple[str, str, str]:
+    return "leaderboard", scenario_id, distribution
+
+
+def fast_leaderboard_page(cache: RenderCache) -> CachedRead:
+    """The leaderboard page's cache hits, for :class:`web.fastpath.FastReads` to answer."""
+    return CachedRead(name="leaderboard page", prefix="/leaderboard/", cache=cache, key=_page_key,
+                      fingerprint=lambda: None, param="distribution", default=DEFAULT_DISTRIBUTION,
+                      media_type="text/html; charset=utf-8")

@@ -10,6 +10,8 @@ from __future__ import annotations
 import socket
 import sys
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,6 +51,7 @@ class Server:
     submit_token: str
     seeded: Seeded
     data_dir: Path
+    app: object  # the FastAPI app it serves (its state: caches, fast-read hit counts)
 
 
 def _submit(pipeline, path: Path, **meta) -> str:
@@ -95,11 +98,9 @@ def seeded(pipeline, trajectory_files) -> Seeded:
     return Seeded(baseline=baseline, smooth=smooth, rough=rough, files=f)
 
 
-@pytest.fixture(scope="session")
-def server(settings, pipeline, seeded) -> Server:
-    tokens = TokenStore.in_data_dir(settings.data_dir)
-    admin, submitter = tokens.create("admin", admin=True), tokens.create("lab-d")
-    app = create_app(settings, pipeline=pipeline)
+@contextmanager
+def serving(app) -> Iterator[str]:
+    """Run ``app`` on uvicorn on a loopback socket in a thread; yields its base URL."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     sock.bind(("127.0.0.1", 0))
@@ -108,12 +109,23 @@ def server(settings, pipeline, seeded) -> Server:
     uv = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on"))
     thread = threading.Thread(target=uv.run, kwargs={"sockets": [sock]}, daemon=True, name="uvicorn")
     thread.start()
-    yield Server(url=f"http://127.0.0.1:{port}", admin_token=admin, submit_token=submitter, seeded=seeded,
-                 data_dir=settings.data_dir)
-    uv.should_exit = True
-    thread.join(timeout=30)
-    sock.close()
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        uv.should_exit = True
+        thread.join(timeout=30)
+        sock.close()
     assert not thread.is_alive(), "uvicorn did not stop"
+
+
+@pytest.fixture(scope="session")
+def server(settings, pipeline, seeded) -> Server:
+    tokens = TokenStore.in_data_dir(settings.data_dir)
+    admin, submitter = tokens.create("admin", admin=True), tokens.create("lab-d")
+    app = create_app(settings, pipeline=pipeline)
+    with serving(app) as url:
+        yield Server(url=url, admin_token=admin, submit_token=submitter, seeded=seeded, data_dir=settings.data_dir,
+                     app=app)
 
 
 @pytest.fixture()

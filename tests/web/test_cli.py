@@ -84,3 +84,46 @@ def test_serve_runs_the_app_with_its_consumer(tmp_path):
         rest = proc.communicate(timeout=30)[1]
     # uvicorn re-raises SIGTERM after a graceful shutdown, so the exit status is the signal's
     assert "Application shutdown complete" in rest, rest
+
+
+def test_serve_with_workers_consumes_once_and_every_worker_sees_changes(tmp_path, trajectory_files):
+    from wavebench.client import Client
+
+    admin = TokenStore.in_data_dir(tmp_path).create("admin", admin=True)
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}"
+    board = f"{url}/api/leaderboard/{SCENARIO}"
+    env = {**os.environ, "LIBSUMO_AS_TRACI": "quiet"}
+    proc = subprocess.Popen([str(WAVEBENCH), "serve", "--port", str(port), "--data", str(tmp_path), "--workers", "2",
+                             "--log-level", "info"], stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        started, lines, deadline = 0, [], time.monotonic() + 90
+        while started < 2 and time.monotonic() < deadline:  # each worker says when its app is up
+            line = proc.stderr.readline()
+            if not line:
+                break
+            lines.append(line)
+            started += "Application startup complete" in line
+        assert started == 2, "".join(lines)
+
+        def boards() -> list[dict]:
+            # a new connection each time, so that the kernel hands them to both workers
+            return [httpx.get(board, timeout=30).json() for _ in range(12)]
+
+        assert all(b["rows"] == [] for b in boards())  # every worker caches the empty board
+        with Client(url, admin) as client, (trajectory_files / "baseline.parquet").open("rb") as fh:
+            response = httpx.post(f"{url}/api/runs", headers={"Authorization": f"Bearer {admin}"},
+                                  files={"file": ("baseline.parquet", fh)},
+                                  data={"scenario_id": SCENARIO, "controller": "idm"}, timeout=60)
+            assert response.status_code == 202, response.text
+            run_id = response.json()["run_id"]
+            assert client.wait(run_id, 120)["status"] == "done"  # processed by the consumer beside the workers
+        assert all([r["run_id"] for r in b["rows"]] == [run_id] for b in boards())
+        marked = httpx.post(f"{url}/api/runs/{run_id}/baseline", headers={"Authorization": f"Bearer {admin}"},
+                            timeout=30)
+        assert marked.status_code == 200, marked.text
+        assert all(b["baseline"] and b["baseline"]["run_id"] == run_id for b in boards())
+    finally:
+        proc.terminate()
+        rest = proc.communicate(timeout=60)[1]
+    assert rest.count("Application shutdown complete") == 2, rest
