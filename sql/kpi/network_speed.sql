@@ -7,7 +7,7 @@
 -- Params:  $meters_per_mile [m/mile].
 SELECT
     (SELECT avg(speed) FROM measured_samples) AS avg_speed_m_per_s,
-    sum(distance_m) / nullif(sum(measured_time_s), 0) AS distance_weighted_speed_m_per_s,
-    coalesce(sum(distance_m), 0) / $meters_per_mile AS vmt_miles,
-    coalesce(sum(measured_time_s), 0) / 3600.0 AS vehicle_hours
+    sum(distance_m ORDER BY id) / nullif(sum(measured_time_s ORDER BY id), 0) AS distance_weighted_speed_m_per_s,
+    coalesce(sum(distance_m ORDER BY id), 0) / $meters_per_mile AS vmt_miles,
+    coalesce(sum(measured_time_s ORDER BY id), 0) / 3600.0 AS vehicle_hours
 FROM vehicles
