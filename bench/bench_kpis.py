@@ -128,16 +128,21 @@ def make_run(path: Path, rows: int, seed: int = 0) -> int:
     return total
 
 
-def scan_seconds(path: Path) -> tuple[float, float]:
-    """Wall and CPU time [s] of DuckDB summing a few columns of the file: the cost of reading it."""
+def _timed_query(path: Path, sql: str) -> tuple[float, float]:
+    """Wall and CPU time [s] of one query over the file (bound as ``$p``) on a fresh connection."""
     con = duckdb.connect()
     try:
         start, cpu = time.perf_counter(), time.process_time()
-        con.sql("SELECT count(*), sum(time_step), sum(x), sum(speed), count(DISTINCT id) FROM read_parquet($p)",
-                params={"p": str(path)}).fetchall()
+        con.sql(sql, params={"p": str(path)}).fetchall()
         return time.perf_counter() - start, time.process_time() - cpu
     finally:
         con.close()
+
+
+def scan_seconds(path: Path) -> tuple[float, float]:
+    """Wall and CPU time [s] of DuckDB summing a few columns of the file: the cost of reading it."""
+    return _timed_query(path, "SELECT count(*), sum(time_step), sum(x), sum(speed), count(DISTINCT id) "
+                              "FROM read_parquet($p)")
 
 
 #: The columns of the file that the KPI queries read (``sql/staging``): what a scan must decode at
@@ -153,13 +158,7 @@ def scan_kpi_columns_seconds(path: Path) -> tuple[float, float]:
     answered from the Parquet statistics)."""
     strings = {f.name for f in SCHEMA if pa.types.is_string(f.type)}
     aggregates = ", ".join(f"sum(strlen({c}))" if c in strings else f"sum({c})" for c in KPI_COLUMNS)
-    con = duckdb.connect()
-    try:
-        start, cpu = time.perf_counter(), time.process_time()
-        con.sql(f"SELECT {aggregates} FROM read_parquet($p)", params={"p": str(path)}).fetchall()
-        return time.perf_counter() - start, time.process_time() - cpu
-    finally:
-        con.close()
+    return _timed_query(path, f"SELECT {aggregates} FROM read_parquet($p)")
 
 
 def _timed_other(path: Path, scenario, sql_dir: Path) -> tuple[float, float, float]:
