@@ -15,6 +15,7 @@ RUN pip install --no-cache-dir uv \
 
 COPY pyproject.toml README.md ./
 COPY wavebench ./wavebench
+COPY core ./core
 COPY sim ./sim
 COPY energy ./energy
 COPY pipeline ./pipeline

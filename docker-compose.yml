@@ -41,7 +41,7 @@ services:
         condition: service_healthy
     restart: unless-stopped
     healthcheck:
-      test: ["CMD", "python", "-c", "from pipeline.settings import load_settings; from pipeline.factories import sqs_client; s = load_settings(); sqs_client(s).get_queue_attributes(QueueUrl=s.queue_url, AttributeNames=['QueueArn'])"]
+      test: ["CMD", "python", "-c", "from wavebench.pipeline.settings import load_settings; from wavebench.pipeline.factories import sqs_client; s = load_settings(); sqs_client(s).get_queue_attributes(QueueUrl=s.queue_url, AttributeNames=['QueueArn'])"]
       interval: 10s
       timeout: 10s
       retries: 6

@@ -59,8 +59,8 @@ with pq.ParquetWriter(dst, reader.schema) as w:
 PARQUET_BASELINE = """
 import resource, sys, time
 import pyarrow.parquet as pq
-from pipeline.readers import PARQUET_OPTIONS, ROW_GROUP_ROWS
-from pipeline.sources import CHUNK_ROWS
+from wavebench.pipeline.readers import PARQUET_OPTIONS, ROW_GROUP_ROWS
+from wavebench.pipeline.sources import CHUNK_ROWS
 src, dst = sys.argv[1], sys.argv[2]
 t0, c0 = time.perf_counter(), time.process_time()
 with pq.ParquetFile(src, pre_buffer=False) as f, pq.ParquetWriter(dst, f.schema_arrow, **PARQUET_OPTIONS) as w:
@@ -73,7 +73,7 @@ with pq.ParquetFile(src, pre_buffer=False) as f, pq.ParquetWriter(dst, f.schema_
 WAVEBENCH = """
 import resource, sys, time
 import pandas  # noqa: F401  pyarrow imports it lazily on its first numpy conversion; not a per-file cost
-from pipeline.readers import convert_to_parquet
+from wavebench.pipeline.readers import convert_to_parquet
 src, dst = sys.argv[1], sys.argv[2]
 t0, c0 = time.perf_counter(), time.process_time()
 rows = convert_to_parquet(src, dst, source_id="bench", run_id="0").rows
@@ -109,7 +109,7 @@ def generate(path: Path, rows: int) -> int:
 
 def simulated(path: Path, duration: float) -> int:
     """An I-210 baseline run of our simulator; returns its rows."""
-    from sim.run import simulate
+    from wavebench.sim.run import simulate
 
     return simulate("i210-5lane-v1", duration=duration, out=path).rows
 

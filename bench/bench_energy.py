@@ -21,8 +21,8 @@ import duckdb
 import numpy as np
 import pyarrow as pa
 
-from energy.duckdb import register
-from energy.models import ENERGY_MODEL_IDS, fuel_rate_by_model
+from wavebench.energy.duckdb import register
+from wavebench.energy.models import ENERGY_MODEL_IDS, fuel_rate_by_model
 
 # A cubic of the same shape as the fuel polynomial with made-up weights: the cost of plain SQL
 # arithmetic over the rows, without any function call.

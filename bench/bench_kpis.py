@@ -37,11 +37,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from energy.duckdb import register as register_energy
-from energy.models import ENERGY_MODEL_IDS
-from pipeline.kpis import KpiParams, compute_kpis
-from pipeline.schema import SCHEMA
-from sim.scenarios import get_scenario
+from wavebench.core.scenarios import get_scenario
+from wavebench.core.trajectory import SCHEMA
+from wavebench.energy.duckdb import register as register_energy
+from wavebench.energy.models import ENERGY_MODEL_IDS
+from wavebench.pipeline.kpis import KpiParams, compute_kpis
 
 SCENARIO_ID = "i210-5lane-v1"
 CAV_EVERY = 20  # one vehicle in 20 is a CAV (5 % penetration, the paper's lower end)

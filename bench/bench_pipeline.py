@@ -25,11 +25,11 @@ import pyarrow.parquet as pq
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.kpis import compute_kpis  # noqa: E402
-from pipeline.readers import convert_to_parquet  # noqa: E402
-from pipeline.service import RunMetadata, create_pipeline  # noqa: E402
-from pipeline.settings import PipelineSettings  # noqa: E402
-from sim.scenarios import get_scenario  # noqa: E402
+from wavebench.core.scenarios import get_scenario  # noqa: E402
+from wavebench.pipeline.kpis import compute_kpis  # noqa: E402
+from wavebench.pipeline.readers import convert_to_parquet  # noqa: E402
+from wavebench.pipeline.service import RunMetadata, create_pipeline  # noqa: E402
+from wavebench.pipeline.settings import PipelineSettings  # noqa: E402
 
 
 def synthetic_road_run(path: Path, scenario_id: str = "i210-5lane-v1", *, duration_s: float | None = None,
@@ -142,8 +142,8 @@ def start_moto():
 
 
 def moto_settings(endpoint: str, data_dir: Path) -> PipelineSettings:
-    from pipeline.factories import s3_client, sqs_client
-    from pipeline.provision import provision
+    from wavebench.pipeline.factories import s3_client, sqs_client
+    from wavebench.pipeline.provision import provision
 
     base = PipelineSettings(data_dir=data_dir, store="s3", bucket="wavebench-bench", s3_endpoint_url=endpoint,
                             queue_url=f"{endpoint}/000000000000/wavebench-bench", wait_time_s=1)

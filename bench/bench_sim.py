@@ -15,8 +15,8 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from sim.batch import simulate_batch
-from sim.run import simulate
+from wavebench.sim.batch import simulate_batch
+from wavebench.sim.run import simulate
 
 
 def bench_i210(duration: float | None, with_sumo: bool, workdir: Path) -> None:
@@ -27,12 +27,12 @@ def bench_i210(duration: float | None, with_sumo: bool, workdir: Path) -> None:
           f"({numpy_run.rows:,} rows written)")
     if not with_sumo:
         return
-    import sim.sumo
+    from wavebench.sim import sumo
 
-    if not sim.sumo.available():
+    if not sumo.available():
         print("i210-5lane-v1 sumo  : not installed (pip install wavebench[sumo]); no ratio")
         return
-    sumo_run = sim.sumo.run("i210-5lane-v1", duration=duration, out=workdir / "sumo.parquet", seed=0)
+    sumo_run = sumo.run("i210-5lane-v1", duration=duration, out=workdir / "sumo.parquet", seed=0)
     sumo_rate = sumo_run.vehicle_updates / sumo_run.wall_s
     print(f"i210-5lane-v1 sumo  : {sumo_run.vehicle_updates:,} vehicle-updates in {sumo_run.wall_s:.2f} s = "
           f"{sumo_rate / 1e6:.2f} M vehicle-updates/s")

@@ -49,9 +49,9 @@ sys.path.insert(0, str(ROOT / "tests" / "web"))  # the synthetic trajectories of
 
 from trajectories import road_wave, write  # noqa: E402
 
-from energy.distributions import DISTRIBUTIONS  # noqa: E402
-from pipeline.service import RunMetadata, create_pipeline, new_run_id  # noqa: E402
-from web.settings import WebSettings  # noqa: E402
+from wavebench.energy.distributions import DISTRIBUTIONS  # noqa: E402
+from wavebench.pipeline.service import RunMetadata, create_pipeline, new_run_id  # noqa: E402
+from wavebench.web.settings import WebSettings  # noqa: E402
 
 SCENARIO = "highway-1lane-v1"
 I210 = "i210-5lane-v1"

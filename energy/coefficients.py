@@ -15,7 +15,7 @@ from importlib import resources
 from typing import Any
 
 #: Package that ships the coefficient files (``energy/data``).
-DATA_PACKAGE = "energy"
+DATA_PACKAGE = "wavebench.energy"
 
 
 @cache

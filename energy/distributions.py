@@ -31,8 +31,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from energy.coefficients import load_coefficient_file
-from energy.models import DATA_FILES, ENERGY_MODELS, get_energy_model
+from wavebench.energy.coefficients import load_coefficient_file
+from wavebench.energy.models import DATA_FILES, ENERGY_MODELS, get_energy_model
 
 #: Vehicle types of the trajectory contract (``vehicle_type`` column).
 VEHICLE_TYPES = ("human", "av", "truck")

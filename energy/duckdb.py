@@ -45,11 +45,11 @@ import pyarrow as pa
 import pyarrow.compute as pc
 from duckdb import sqltypes
 
-from energy import formula
-from energy.distributions import DISTRIBUTIONS, assign_models
-from energy.formula import SQL, SqlExpr, literal, sql_result
-from energy.models import ENERGY_MODEL_IDS, ENERGY_MODELS, ENERGY_VERSION, EnergyModel
-from energy.units import METERS_PER_MILE
+from wavebench.core.units import METERS_PER_MILE
+from wavebench.energy import formula
+from wavebench.energy.distributions import DISTRIBUTIONS, assign_models
+from wavebench.energy.formula import SQL, SqlExpr, literal, sql_result
+from wavebench.energy.models import ENERGY_MODEL_IDS, ENERGY_MODELS, ENERGY_VERSION, EnergyModel
 
 __all__ = ["ENERGY_VERSION", "FUNCTION_NAMES", "RELATION_NAMES", "macro_statements", "register"]
 

@@ -23,10 +23,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from energy import formula
-from energy.coefficients import FeasibilityBoundary, PFMCoefficients, load_coefficient_file
-from energy.formula import NUMPY
-from energy.units import UNITS_SOURCE, Fuel, get_fuel, mpg_from_gallons
+from wavebench.energy import formula
+from wavebench.energy.coefficients import FeasibilityBoundary, PFMCoefficients, load_coefficient_file
+from wavebench.energy.formula import NUMPY
+from wavebench.energy.units import UNITS_SOURCE, Fuel, get_fuel, mpg_from_gallons
 
 #: Version tag of the energy models results are computed with (tag result rows with it).
 ENERGY_VERSION = "pfm-v1"

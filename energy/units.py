@@ -18,13 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from energy.coefficients import load_coefficient_file
+from wavebench.core.units import METERS_PER_MILE, SECONDS_PER_HOUR
+from wavebench.energy.coefficients import load_coefficient_file
 
 #: The coefficient file whose ``unit_constants`` define the project's units.
 UNITS_SOURCE = "pfm_v1.json"
 
-#: Seconds per hour, to turn gal/h per g/s into gallons per gram.
-SECONDS_PER_HOUR = 3600.0
 
 
 @dataclass(frozen=True)
@@ -58,17 +57,19 @@ class Fuel:
         return SECONDS_PER_HOUR / self.gal_per_h_per_g_per_s
 
 
-def _load_units() -> tuple[dict[str, Fuel], float]:
+def _load_fuels() -> dict[str, Fuel]:
     constants: dict[str, Any] = load_coefficient_file(UNITS_SOURCE)["unit_constants"]
-    fuels = {
+    if float(constants["meters_per_mile"]) != METERS_PER_MILE:
+        raise ValueError(f"{UNITS_SOURCE}: meters_per_mile {constants['meters_per_mile']!r} is not the "
+                         f"international mile, {METERS_PER_MILE} m")
+    return {
         name: Fuel(name, float(constants[f"{name}_gal_per_h_per_g_per_s"]), float(constants[f"{name}_J_per_g"]))
         for name in ("gasoline", "diesel")
     }
-    return fuels, float(constants["meters_per_mile"])
 
 
-FUELS, METERS_PER_MILE = _load_units()
-#: FUELS: fuel name -> constants. METERS_PER_MILE: [m/mile].
+#: Fuel name -> constants.
+FUELS = _load_fuels()
 
 
 def get_fuel(name: str) -> Fuel:

@@ -2,7 +2,7 @@ AWSTemplateFormatVersion: "2010-09-09"
 Transform: AWS::Serverless-2016-10-31
 Description: >-
   wavebench run-processing pipeline: uploads to the bucket's raw/ prefix notify an SQS queue, a
-  Lambda function (pipeline.handlers.handler) fed by the queue validates, converts and scores each
+  Lambda function (wavebench.pipeline.handlers.handler) fed by the queue validates, converts and scores each
   run, and Glue tables over the results let Athena query across all runs. Deploy steps: docs/aws.md.
 
 Parameters:
@@ -139,9 +139,9 @@ Resources:
     DependsOn: ProcessRunLogGroup
     Properties:
       FunctionName: {"Fn::Sub": "${AWS::StackName}-process-run"}
-      Description: Validate, convert and score one uploaded run (pipeline.handlers.handler).
+      Description: Validate, convert and score one uploaded run (wavebench.pipeline.handlers.handler).
       CodeUri: ..
-      Handler: pipeline.handlers.handler
+      Handler: wavebench.pipeline.handlers.handler
       Role: {"Fn::GetAtt": [ProcessRunRole, Arn]}
       MemorySize: 3008
       Timeout: 900
@@ -177,7 +177,7 @@ Resources:
       DatabaseName: {Ref: GlueDatabase}
       TableInput:
         Name: trajectories
-        Description: Every sample of every run with its energy under fleet-mix-v1 (pipeline.trajectories).
+        Description: Every sample of every run with its energy under fleet-mix-v1 (wavebench.pipeline.trajectories).
         TableType: EXTERNAL_TABLE
         Parameters: {classification: parquet, EXTERNAL: "TRUE"}
         PartitionKeys: &partitions
@@ -227,7 +227,7 @@ Resources:
       DatabaseName: {Ref: GlueDatabase}
       TableInput:
         Name: run_kpis
-        Description: One row per run and vehicle distribution with the run's KPIs (pipeline.handlers.kpi_rows).
+        Description: One row per run and vehicle distribution with the run's KPIs (wavebench.pipeline.handlers.kpi_rows).
         TableType: EXTERNAL_TABLE
         Parameters: {classification: parquet, EXTERNAL: "TRUE"}
         PartitionKeys: *partitions

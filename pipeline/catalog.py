@@ -12,8 +12,8 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from pipeline.queue import connect_sqlite
-from pipeline.sqlfile import statements
+from wavebench.pipeline.queue import connect_sqlite
+from wavebench.pipeline.sqlfile import statements
 
 
 class Catalog:
@@ -70,7 +70,7 @@ class Catalog:
     def _record(self, row) -> Any:
         from pydantic import ValidationError
 
-        from pipeline.service import RunMetadata, RunRecord
+        from wavebench.pipeline.service import RunMetadata, RunRecord
 
         ev, qv = row["energy_version"], row["query_version"]
         raw = json.loads(row["metadata"])

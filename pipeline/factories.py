@@ -9,12 +9,12 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
-from pipeline.catalog import Catalog
-from pipeline.handlers import Deps
-from pipeline.queue import LocalQueue, SqsQueue
-from pipeline.runstate import RunStates
-from pipeline.settings import PipelineSettings, load_settings
-from pipeline.store import LocalStore, S3Store
+from wavebench.pipeline.catalog import Catalog
+from wavebench.pipeline.handlers import Deps
+from wavebench.pipeline.queue import LocalQueue, SqsQueue
+from wavebench.pipeline.runstate import RunStates
+from wavebench.pipeline.settings import PipelineSettings, load_settings
+from wavebench.pipeline.store import LocalStore, S3Store
 
 
 def _client(service: str, settings: PipelineSettings):
@@ -39,8 +39,8 @@ def sqs_client(settings: PipelineSettings):
 
 def versions() -> tuple[str, str]:
     """The current ``(energy_version, query_version)``."""
-    from energy.models import ENERGY_VERSION
-    from pipeline.kpis import QUERY_VERSION
+    from wavebench.energy.models import ENERGY_VERSION
+    from wavebench.pipeline.kpis import QUERY_VERSION
 
     return ENERGY_VERSION, QUERY_VERSION
 
@@ -55,8 +55,8 @@ def fifo_hold(path: Path) -> Callable[[str], None]:
 
 def build_parts(settings: PipelineSettings):
     """``(store, queue, catalog, deps)`` for the settings' mode."""
-    from pipeline.kpis import compute_kpis
-    from pipeline.readers import convert_to_parquet
+    from wavebench.pipeline.kpis import compute_kpis
+    from wavebench.pipeline.readers import convert_to_parquet
 
     data_dir = Path(settings.data_dir)
     data_dir.mkdir(parents=True, exist_ok=True)

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from pipeline import schema
-from pipeline.errors import Problem, TrajectoryError
+from wavebench.core import trajectory as contract
+from wavebench.core.errors import Problem, TrajectoryError
 
 #: Format names accepted by ``fmt=`` and written into conversion reports.
 CSV, PARQUET = "csv", "parquet"
@@ -169,7 +169,7 @@ def _renames(path: Path, names: list[str], sumo: bool) -> tuple[dict[str, str], 
         if sumo:
             canon = FCD_RENAMES.get(name)
         else:
-            canon = name if name in schema.BY_NAME else schema.ALIASES.get(name)
+            canon = name if name in contract.BY_NAME else contract.ALIASES.get(name)
         if canon is None:
             ignored.append(name)
             continue

@@ -21,10 +21,11 @@ from typing import Any
 
 import duckdb
 
-from pipeline import events, keys
-from pipeline.errors import NotFound, Problem, TrajectoryError
-from pipeline.leaderboard import rows_to_table
-from pipeline.trajectories import write_trajectory_energy
+from wavebench.core.errors import NotFound, Problem, TrajectoryError
+from wavebench.core.scenarios import UnknownScenario, get_scenario
+from wavebench.pipeline import events, keys
+from wavebench.pipeline.leaderboard import rows_to_table
+from wavebench.pipeline.trajectories import write_trajectory_energy
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +71,7 @@ def handler(event: dict, context: Any = None, deps: Deps | None = None) -> dict:
         Exception: for a direct S3 event whose processing failed on our side (so it is retried).
     """
     if deps is None:
-        from pipeline.factories import build_from_env
+        from wavebench.pipeline.factories import build_from_env
 
         deps = build_from_env()
     records = events.sqs_records(event)
@@ -107,9 +108,9 @@ def process_object(ref: events.ObjectRef, deps: Deps, *, force: bool = False) ->
     if parsed is None or ref.bucket != deps.store.bucket:
         return "ignored"
     scenario_id, run_id, name = parsed
-    from sim.scenarios import SCENARIOS
-
-    if scenario_id not in SCENARIOS:
+    try:
+        get_scenario(scenario_id)
+    except UnknownScenario:
         log.warning("ignoring %s: unknown scenario %r", ref.key, scenario_id)
         return "ignored"
     return process_run(scenario_id, run_id, deps, force=force, trigger=name)
@@ -166,7 +167,7 @@ def _read_metadata(deps: Deps, layout: keys.RunKeys, scenario_id: str):
     """The run's metadata (raw dict, validated model or None, problems)."""
     from pydantic import ValidationError
 
-    from pipeline.service import RunMetadata
+    from wavebench.pipeline.service import RunMetadata
 
     try:
         raw = json.loads(deps.store.get_bytes(layout.metadata))
@@ -188,8 +189,6 @@ def _read_metadata(deps: Deps, layout: keys.RunKeys, scenario_id: str):
 
 def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, metadata_raw: dict,
                        trajectory_key: str) -> str:
-    from sim.scenarios import get_scenario
-
     with tempfile.TemporaryDirectory(prefix="wavebench-run-") as tmp:
         # Keep the upload's name so the readers see the same file name (and extension) the
         # submitter used; problems then name the file they know.

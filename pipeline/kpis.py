@@ -25,13 +25,13 @@ import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from energy.units import METERS_PER_MILE
-from pipeline import sqlrun
-from pipeline.errors import InvalidInput, Problem, TrajectoryError
-from pipeline.schema import SCHEMA
-from pipeline.sqlrun import Step
-from sim.controllers.follower_stopper import FollowerStopperParams
-from sim.scenarios import Scenario
+from wavebench.core.errors import InvalidInput, Problem, TrajectoryError
+from wavebench.core.scenarios import Scenario
+from wavebench.core.trajectory import SCHEMA
+from wavebench.core.units import METERS_PER_MILE
+from wavebench.pipeline import sqlrun
+from wavebench.pipeline.sqlrun import Step
+from wavebench.sim.controllers.follower_stopper import FollowerStopperParams
 
 #: Run order of one run's KPIs. ``trajectory`` and ``energy_trace`` are views: the first only
 #: renames the file's columns, the second (every sample under each of its vehicle's models) is
@@ -203,8 +203,8 @@ def compute_kpis(parquet_path: Path, scenario: Scenario | None = None, *,
     Raises:
         TrajectoryError: the file is not Parquet or lacks a column of the schema.
     """
-    from energy.duckdb import register as register_energy
-    from energy.models import ENERGY_VERSION
+    from wavebench.energy.duckdb import register as register_energy
+    from wavebench.energy.models import ENERGY_VERSION
 
     path = Path(parquet_path)
     _check_columns(path)

@@ -51,7 +51,7 @@ def run_kpis_table(catalog, scenario_id: str, distribution_id: str) -> pa.Table:
 
 def leaderboard_rows(catalog, scenario_id: str, distribution_id: str) -> list[dict]:
     """Ranked leaderboard rows as dicts, each with ``stale`` from the catalog."""
-    from pipeline.kpis import leaderboard
+    from wavebench.pipeline.kpis import leaderboard
 
     table = run_kpis_table(catalog, scenario_id, distribution_id)
     stale = dict(zip(table.column("run_id").to_pylist(), table.column("stale").to_pylist(), strict=True)) \

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 
-from pipeline import keys
+from wavebench.pipeline import keys
 
 
 @dataclass(frozen=True)

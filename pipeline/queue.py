@@ -14,7 +14,7 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.sqlfile import statements
+from wavebench.pipeline.sqlfile import statements
 
 
 @dataclass(frozen=True)

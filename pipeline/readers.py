@@ -33,18 +33,18 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from pipeline import schema
-from pipeline.formats import SUMO_LANE, SUMO_LEADER_SPEED, SourceSpec, detect
-from pipeline.neighbours import (
+from wavebench.core import trajectory as contract
+from wavebench.pipeline.formats import SUMO_LANE, SUMO_LEADER_SPEED, SourceSpec, detect
+from wavebench.pipeline.neighbours import (
     DEFAULT_VEHICLE_LENGTH_M,
     derive_neighbours,
     followers_of,
     leader_rows,
     split_sumo_lanes,
 )
-from pipeline.sources import RowProblems, iter_raw
-from pipeline.validate import TICKS_PER_S, Validator
-from pipeline.vehicle_state import VehicleState
+from wavebench.pipeline.sources import RowProblems, iter_raw
+from wavebench.pipeline.validate import TICKS_PER_S, Validator
+from wavebench.pipeline.vehicle_state import VehicleState
 
 NEIGHBOUR_COLUMNS = ("headway", "leader_id", "follower_id", "leader_rel_speed")
 
@@ -56,9 +56,9 @@ ROW_GROUP_ROWS = 1 << 18
 #: less CPU time than zstd level 1, for a file 9 % larger.
 PARQUET_OPTIONS: dict = {
     "compression": "snappy",
-    "use_dictionary": [f.name for f in schema.SCHEMA if not pa.types.is_floating(f.type)],
+    "use_dictionary": [f.name for f in contract.SCHEMA if not pa.types.is_floating(f.type)],
 }
-_COMMANDS = tuple(c for c in schema.BY_NAME if c.startswith("target_accel_"))
+_COMMANDS = tuple(c for c in contract.BY_NAME if c.startswith("target_accel_"))
 
 Columns = dict[str, "np.ndarray | pa.Array"]
 
@@ -131,7 +131,7 @@ def _types_from(values: pa.Array) -> pa.Array:
     mapped = []
     for v in encoded.dictionary.to_pylist():
         head = v.replace(".", "_", 1).split("_", 1)[0].lower()
-        mapped.append(schema.TYPE_PREFIXES.get(head))
+        mapped.append(contract.TYPE_PREFIXES.get(head))
     return pa.array(mapped, pa.string()).take(encoded.indices)
 
 
@@ -183,13 +183,13 @@ class Conversion:
             read.discard("source_id")
         if run_id is not None:
             read.discard("run_id")
-        self.columns_read = tuple(c for c in schema.BY_NAME if c in read)
-        self.columns_derived = tuple(c for c in schema.BY_NAME if c not in read)
+        self.columns_read = tuple(c for c in contract.BY_NAME if c in read)
+        self.columns_derived = tuple(c for c in contract.BY_NAME if c not in read)
 
     # -- streaming -------------------------------------------------------------------------------
 
     def batches(self) -> Iterator[pa.RecordBatch]:
-        """Record batches in ``schema.SCHEMA``, in the file's row order.
+        """Record batches in ``contract.SCHEMA``, in the file's row order.
 
         Raises:
             TrajectoryError: after the last good batch, when problems were found. Batches
@@ -300,7 +300,7 @@ class Conversion:
                 out[name] = pa.repeat(value, n)
             else:
                 out[name] = cols[name] if name in cols else pa.nulls(n, pa.string())
-        return pa.RecordBatch.from_arrays([out[f.name] for f in schema.SCHEMA], schema=schema.SCHEMA)
+        return pa.RecordBatch.from_arrays([out[f.name] for f in contract.SCHEMA], schema=contract.SCHEMA)
 
     def _neighbours(self, cols: Columns, tick: np.ndarray, edge: pa.Array, lane: pa.Array,
                     position: pa.Array, ids: pa.Array) -> dict[str, pa.Array]:
@@ -337,7 +337,7 @@ class Conversion:
         if given is not None:
             no_leader = given.is_null()
         elif "headway" in cols:
-            no_leader = pc.equal(cols["headway"], schema.NO_LEADER_HEADWAY_M).fill_null(False)
+            no_leader = pc.equal(cols["headway"], contract.NO_LEADER_HEADWAY_M).fill_null(False)
         else:
             no_leader = None
         for name in ("headway", "leader_rel_speed"):
@@ -368,7 +368,7 @@ class Conversion:
 def iter_trajectory(src: Path, fmt: str | None = None, *, source_id: str | None = None,
                     run_id: str | None = None,
                     vehicle_length: float = DEFAULT_VEHICLE_LENGTH_M) -> Iterator[pa.RecordBatch]:
-    """Stream a trajectory file as record batches in ``schema.SCHEMA``.
+    """Stream a trajectory file as record batches in ``contract.SCHEMA``.
 
     Args:
         src: CSV, gzip CSV, Parquet or SUMO FCD (XML, CSV, Parquet) file.
@@ -388,7 +388,7 @@ def iter_trajectory(src: Path, fmt: str | None = None, *, source_id: str | None 
 def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, run_id: str | None = None,
                        fmt: str | None = None,
                        vehicle_length: float = DEFAULT_VEHICLE_LENGTH_M) -> ConversionReport:
-    """Validate ``src`` and write it as Parquet in ``schema.SCHEMA``; nothing is written on failure.
+    """Validate ``src`` and write it as Parquet in ``contract.SCHEMA``; nothing is written on failure.
 
     The output goes to a temporary file next to ``dst`` and is renamed onto ``dst`` only when the
     whole input passed, so ``dst`` never holds half a submission.
@@ -412,19 +412,19 @@ def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, ru
     tmp = dst.with_name(f".{dst.name}.{uuid.uuid4().hex[:12]}.tmp")
     writer: pq.ParquetWriter | None = None
     try:
-        writer = pq.ParquetWriter(tmp, schema.SCHEMA, **PARQUET_OPTIONS)
+        writer = pq.ParquetWriter(tmp, contract.SCHEMA, **PARQUET_OPTIONS)
         group: list[pa.RecordBatch] = []  # batches gathered into row groups of ROW_GROUP_ROWS
         rows = 0
         for batch in conversion.batches():
             group.append(batch)
             rows += batch.num_rows
             if rows >= ROW_GROUP_ROWS:
-                table = pa.Table.from_batches(group, schema.SCHEMA)
+                table = pa.Table.from_batches(group, contract.SCHEMA)
                 full = rows - rows % ROW_GROUP_ROWS
                 writer.write_table(table.slice(0, full), row_group_size=ROW_GROUP_ROWS)
                 group, rows = table.slice(full).to_batches(), rows - full
         if rows:
-            writer.write_table(pa.Table.from_batches(group, schema.SCHEMA), row_group_size=ROW_GROUP_ROWS)
+            writer.write_table(pa.Table.from_batches(group, contract.SCHEMA), row_group_size=ROW_GROUP_ROWS)
         writer.close()
         writer = None
         os.replace(tmp, dst)

@@ -6,7 +6,7 @@ under the new versions' keys (old versions' results stay where they were, untouc
 
 from __future__ import annotations
 
-from pipeline.handlers import Deps, process_run
+from wavebench.pipeline.handlers import Deps, process_run
 
 
 def needs_reprocessing(doc: dict, deps: Deps) -> bool:

@@ -14,8 +14,8 @@ import json
 import threading
 from datetime import UTC, datetime
 
-from pipeline import keys
-from pipeline.errors import Conflict, NotFound, Problem
+from wavebench.core.errors import Conflict, NotFound, Problem
+from wavebench.pipeline import keys
 
 
 def _now() -> str:

@@ -23,9 +23,10 @@ from typing import Any, BinaryIO, Literal
 import pyarrow as pa
 from pydantic import BaseModel, Field, field_validator
 
-from pipeline import keys
-from pipeline.errors import InvalidInput, NotFound, PayloadTooLarge
-from pipeline.settings import PipelineSettings
+from wavebench.core.errors import InvalidInput, NotFound, PayloadTooLarge
+from wavebench.core.scenarios import SCENARIOS, UnknownScenario, get_scenario
+from wavebench.pipeline import keys
+from wavebench.pipeline.settings import PipelineSettings
 
 RunStatus = Literal["queued", "processing", "done", "rejected", "failed"]
 
@@ -71,11 +72,10 @@ class RunMetadata(BaseModel):
     @field_validator("scenario_id")
     @classmethod
     def _known_scenario(cls, value: str) -> str:
-        from sim.scenarios import SCENARIOS
-
-        if value not in SCENARIOS:
-            raise ValueError(f"unknown scenario {value!r}; known scenarios: {', '.join(sorted(SCENARIOS))}")
-        return value
+        try:
+            return get_scenario(value).id
+        except UnknownScenario as exc:
+            raise ValueError(exc.message) from None
 
     @field_validator("submitted_at")
     @classmethod
@@ -235,7 +235,7 @@ class Pipeline:
 
         Each row also carries ``stale`` (results made with older energy/query versions).
         """
-        from pipeline.leaderboard import leaderboard_rows
+        from wavebench.pipeline.leaderboard import leaderboard_rows
 
         self.deps.states.sync_all()
         return leaderboard_rows(self.catalog, scenario_id, distribution_id)
@@ -270,8 +270,6 @@ class Pipeline:
 
     def scenarios_overview(self) -> list[dict]:
         """Per standard scenario: ``id``, ``title``, ``baseline_run_id``, ``n_runs``, ``n_done``."""
-        from sim.scenarios import SCENARIOS
-
         self.deps.states.sync_all()
         counts = self.catalog.counts_by_scenario()
         return [
@@ -306,7 +304,7 @@ class Pipeline:
         ``run_id`` recomputes that run whatever its versions; ``all=True`` recomputes every run
         whose results are stale (older energy or query version), failed, or missing.
         """
-        from pipeline.reprocess import reprocess_runs
+        from wavebench.pipeline.reprocess import reprocess_runs
 
         if (run_id is None) == (not all):
             raise InvalidInput("give either a run id or all=True")
@@ -319,7 +317,7 @@ class Pipeline:
 
     def start_consumer(self) -> None:
         """Start a background thread that consumes the queue with the handler (idempotent)."""
-        from pipeline.worker import Worker
+        from wavebench.pipeline.worker import Worker
 
         with self._consumer_lock:
             if self._consumer is None:
@@ -339,7 +337,7 @@ class Pipeline:
         Returns:
             Number of messages handled (processed or ignored and deleted).
         """
-        from pipeline.worker import Worker
+        from wavebench.pipeline.worker import Worker
 
         return Worker(self.queue, self.deps, self.settings).drain(timeout_s)
 
@@ -384,7 +382,7 @@ def create_pipeline(settings: PipelineSettings | None = None) -> Pipeline:
     Args:
         settings: validated settings; read from ``WAVEBENCH_*`` environment variables when None.
     """
-    from pipeline.factories import build_parts
+    from wavebench.pipeline.factories import build_parts
 
     settings = settings or PipelineSettings()
     store, queue, catalog, deps = build_parts(settings)

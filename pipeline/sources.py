@@ -19,13 +19,13 @@ import pyarrow as pa
 import pyarrow.csv as pcsv
 import pyarrow.parquet as pq
 
-from pipeline import schema
-from pipeline.errors import Problem
-from pipeline.formats import FCD_XML, PARQUET, SUMO_FORMATS, SourceSpec
+from wavebench.core import trajectory as contract
+from wavebench.core.errors import Problem
+from wavebench.pipeline.formats import FCD_XML, PARQUET, SUMO_FORMATS, SourceSpec
 
 #: Contract columns holding numbers; CSV parses them straight to float64 (lanes too, so that a
 #: lane of 1.5 is reported as such by validation rather than as a parse failure).
-_NUMERIC = frozenset(c.name for c in schema.COLUMNS if not pa.types.is_string(c.type))
+_NUMERIC = frozenset(c.name for c in contract.COLUMNS if not pa.types.is_string(c.type))
 #: Rows per chunk for Parquet and XML; CSV chunks are sized in bytes (about as many rows).
 CHUNK_ROWS = 131_072
 CSV_BLOCK_BYTES = 8 << 20  # [bytes] read per CSV block (~190 000 rows of 6 columns); memory follows it

@@ -20,8 +20,8 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline import events
-from pipeline.errors import NotFound
+from wavebench.core.errors import NotFound
+from wavebench.pipeline import events
 
 _CHUNK = 1 << 20  # [bytes]
 

@@ -13,8 +13,8 @@ import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline.schema import SCHEMA
-from pipeline.sqlfile import statements
+from wavebench.core.trajectory import SCHEMA
+from wavebench.pipeline.sqlfile import statements
 
 #: Distribution whose vehicle-to-model assignment the energy columns use (the paper's fleet mix).
 DISTRIBUTION = "fleet-mix-v1"

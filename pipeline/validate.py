@@ -2,7 +2,7 @@
 
 The checks (documented for submitters in ``docs/trajectory-format.md``):
 
-* required columns (``schema.REQUIRED``) present, and a value in every row;
+* required columns (``contract.REQUIRED``) present, and a value in every row;
 * numbers that parse (a text in a numeric column is a wrong type), are finite (no NaN/inf), and
   a speed that is not negative; a lane that is a whole number >= 0;
 * time stamps on the 0.01 s grid (within 1e-6 s), never going backwards (the file is ordered
@@ -24,17 +24,17 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from pipeline import schema
-from pipeline.errors import Problem, TrajectoryError
-from pipeline.formats import SUMO_LANE
+from wavebench.core import trajectory as contract
+from wavebench.core.errors import Problem, TrajectoryError
+from wavebench.pipeline.formats import SUMO_LANE
 
 MAX_PROBLEMS = 50
 #: Time stamps are handled as integer hundredths of a second from here on.
-TICKS_PER_S = 10**schema.TIME_DECIMALS
+TICKS_PER_S = 10**contract.TIME_DECIMALS
 #: A time stamp may be this far off the 0.01 s grid [s] (float noise from a simulator's sum).
 GRID_TOLERANCE_S = 1e-6
-VEHICLE_TYPES = frozenset(schema.TYPE_PREFIXES.values())
-_STRING_COLUMNS = (*(c.name for c in schema.COLUMNS if pa.types.is_string(c.type)), SUMO_LANE)
+VEHICLE_TYPES = frozenset(contract.TYPE_PREFIXES.values())
+_STRING_COLUMNS = (*(c.name for c in contract.COLUMNS if pa.types.is_string(c.type)), SUMO_LANE)
 
 
 def _parse_float(value: str | None) -> float | None:
@@ -90,9 +90,9 @@ class Validator:
 
     def require_columns(self, present: set[str]) -> None:
         """Missing required columns: nothing else can be checked without them."""
-        for name in schema.REQUIRED:
+        for name in contract.REQUIRED:
             if name not in present:
-                aliases = schema.BY_NAME[name].aliases
+                aliases = contract.BY_NAME[name].aliases
                 hint = f" (or {', '.join(repr(a) for a in aliases)})" if aliases else ""
                 self.add(f"required column {name!r}{hint} is missing", column=name)
         if self.problems:
@@ -195,7 +195,7 @@ class Validator:
         for name, arr in cols.items():
             if name in _STRING_COLUMNS:
                 out[name] = self._strings(arr)
-                if name in schema.REQUIRED:
+                if name in contract.REQUIRED:
                     missing = self._check_id(name, arr, out[name], rows)
                     if missing is not None:
                         unusable |= missing
@@ -203,7 +203,7 @@ class Validator:
                     self._check_vehicle_types(name, out[name], rows)
                 continue
             values, bad = self._floats(name, arr, rows)
-            if name in schema.REQUIRED:
+            if name in contract.REQUIRED:
                 if arr.null_count:
                     self._add_rows(arr.is_null().to_numpy(zero_copy_only=False), rows, "missing value", name)
                 if name == "time_step":

@@ -12,8 +12,8 @@ import logging
 import threading
 import time
 
-from pipeline import events
-from pipeline.handlers import handler
+from wavebench.pipeline import events
+from wavebench.pipeline.handlers import handler
 
 log = logging.getLogger(__name__)
 

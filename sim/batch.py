@@ -21,14 +21,14 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from sim.controllers.base import Controller, Observation
-from sim.engine import EngineParams, equilibrium_speed
-from sim.failsafe import SafetyBounds, bound_accel, safe_accel
-from sim.kinematics import ballistic_step
-from sim.models import get_model
-from sim.noise import make_rng
-from sim.penetration import cav_mask
-from sim.scenarios import Scenario, get_scenario
+from wavebench.core.scenarios import Scenario, get_scenario
+from wavebench.sim.controllers.base import Controller, Observation
+from wavebench.sim.engine import EngineParams, equilibrium_speed
+from wavebench.sim.failsafe import SafetyBounds, bound_accel, safe_accel
+from wavebench.sim.kinematics import ballistic_step
+from wavebench.sim.models import get_model
+from wavebench.sim.noise import make_rng
+from wavebench.sim.penetration import cav_mask
 
 #: Steps of noise drawn per generator call (amortises the per-ring call overhead).
 NOISE_BLOCK = 64

@@ -25,16 +25,16 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from sim.controllers.base import Controller, Observation
-from sim.failsafe import SafetyBounds, bound_accel, is_safe_pair, safe_accel
-from sim.inflow import Inflow
-from sim.kinematics import ballistic_step
-from sim.lanechange import LANE_STRIDE, MobilParams, Neighbours, lane_changes
-from sim.models import ModelSpec, get_model
-from sim.noise import HUMAN_NOISE_STD, accel_noise, make_rng
-from sim.penetration import cav_mask
-from sim.road import Road
-from sim.scenarios import Scenario
+from wavebench.core.scenarios import Scenario
+from wavebench.sim.controllers.base import Controller, Observation
+from wavebench.sim.failsafe import SafetyBounds, bound_accel, is_safe_pair, safe_accel
+from wavebench.sim.inflow import Inflow
+from wavebench.sim.kinematics import ballistic_step
+from wavebench.sim.lanechange import LANE_STRIDE, MobilParams, Neighbours, lane_changes
+from wavebench.sim.models import ModelSpec, get_model
+from wavebench.sim.noise import HUMAN_NOISE_STD, accel_noise, make_rng
+from wavebench.sim.penetration import cav_mask
+from wavebench.sim.road import Road
 
 #: Rows of :attr:`Engine.cmd`: the four command stages, then the realised acceleration.
 STAGES = (

@@ -30,7 +30,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from sim.failsafe import SafetyBounds, is_safe_pair
+from wavebench.sim.failsafe import SafetyBounds, is_safe_pair
 
 #: ``accel(idx, gap, v, dv)``: the lane-change model's acceleration [m/s^2] for vehicles ``idx``.
 AccelOf = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]

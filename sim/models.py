@@ -230,7 +230,9 @@ def make_model_params(name: str, overrides: Mapping[str, Any] | None = None) -> 
     Raises:
         KeyError: unknown model. ValueError: unknown field or bad value, naming it.
     """
-    from sim.controllers.base import parse_params  # lazy: the controllers package imports this module
+    from wavebench.sim.controllers.base import (
+        parse_params,  # lazy: the controllers package imports this module
+    )
 
     return parse_params(get_model(name).params, overrides or {})
 

@@ -18,9 +18,9 @@ from collections.abc import Sequence
 import numpy as np
 import pyarrow as pa
 
-from sim.engine import STAGES
-from sim.road import Road
-from sim.trajectory import TrajectoryWriter, dictionary_column
+from wavebench.sim.engine import STAGES
+from wavebench.sim.road import Road
+from wavebench.sim.trajectory import TrajectoryWriter, dictionary_column
 
 #: Buffers of integer codes (stored as int32).
 _CODES = ("id", "leader_id", "follower_id", "edge_id", "lane_id", "vehicle_type")

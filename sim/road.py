@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.scenarios import Scenario
+from wavebench.core.scenarios import Scenario
 
 #: [m] lateral distance between lane centres.
 LANE_WIDTH_M = 3.2

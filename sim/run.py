@@ -19,14 +19,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sim.controllers import Controller, make_controller, parse_params
-from sim.engine import Engine, EngineParams
-from sim.failsafe import SafetyBounds
-from sim.lanechange import MobilParams
-from sim.models import make_model_params
-from sim.recorder import Recorder
-from sim.scenarios import Scenario, get_scenario
-from sim.trajectory import TrajectoryWriter
+from wavebench.core.scenarios import Scenario, get_scenario
+from wavebench.sim.controllers import Controller, make_controller, parse_params
+from wavebench.sim.engine import Engine, EngineParams
+from wavebench.sim.failsafe import SafetyBounds
+from wavebench.sim.lanechange import MobilParams
+from wavebench.sim.models import make_model_params
+from wavebench.sim.recorder import Recorder
+from wavebench.sim.trajectory import TrajectoryWriter
 
 #: ``progress(simulated_s, total_s)``, called every few simulated seconds.
 Progress = Callable[[float, float], None]

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import brentq
 
-from sim.models import ModelSpec, equilibrium_gap, free_flow_speed, get_model
+from wavebench.sim.models import ModelSpec, equilibrium_gap, free_flow_speed, get_model
 
 #: [rad/s] angular frequencies for the numerical amplification check; |F| - 1 ~ omega^2 lambda,
 #: so the smallest one resolves unstable lambda down to about -1e-8.

@@ -29,7 +29,7 @@ import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
-from pipeline.schema import SCHEMA, TIME_DECIMALS
+from wavebench.core.trajectory import SCHEMA, TIME_DECIMALS
 
 #: The in-memory type of string columns on their way to Parquet.
 DICTIONARY = pa.dictionary(pa.int32(), pa.string())

@@ -61,9 +61,9 @@ def s3_settings(moto_endpoint: str, tmp_path: Path):
     The bucket notifies the queue on ``raw/`` (moto delivers real S3 → SQS notifications); short
     visibility and retry times keep redelivery tests quick.
     """
-    from pipeline.factories import s3_client, sqs_client
-    from pipeline.provision import provision
-    from pipeline.settings import PipelineSettings
+    from wavebench.pipeline.factories import s3_client, sqs_client
+    from wavebench.pipeline.provision import provision
+    from wavebench.pipeline.settings import PipelineSettings
 
     name = f"wb-{uuid.uuid4().hex[:12]}"
     base = PipelineSettings(data_dir=tmp_path / "data", store="s3", bucket=name, s3_endpoint_url=moto_endpoint,
@@ -77,7 +77,7 @@ def s3_settings(moto_endpoint: str, tmp_path: Path):
 @pytest.fixture
 def local_settings(tmp_path: Path):
     """Pipeline settings for the embedded default in a fresh data directory."""
-    from pipeline.settings import PipelineSettings
+    from wavebench.pipeline.settings import PipelineSettings
 
     return PipelineSettings(data_dir=tmp_path / "data", max_receives=3, visibility_timeout_s=2, retry_delay_s=0,
                             wait_time_s=1, poll_interval_s=0.1)

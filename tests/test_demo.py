@@ -8,9 +8,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from pipeline.service import create_pipeline
-from pipeline.settings import PipelineSettings
 from wavebench.demo import DEMO_RUNS
+from wavebench.pipeline.service import create_pipeline
+from wavebench.pipeline.settings import PipelineSettings
 
 # A shortened horizon on the ring keeps this under a minute; the code path is the I-210 one's.
 SCENARIO = "ring-22-v1"

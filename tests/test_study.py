@@ -36,9 +36,9 @@ def _cli(*args: str):
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     """A wavebench server (uvicorn, consumer on) on a free loopback port, and an admin token."""
-    from web.app import create_app
-    from web.auth import TokenStore
-    from web.settings import WebSettings
+    from wavebench.web.app import create_app
+    from wavebench.web.auth import TokenStore
+    from wavebench.web.settings import WebSettings
 
     data = tmp_path_factory.mktemp("server-data")
     settings = WebSettings(data_dir=data, poll_interval_s=0.05, wait_time_s=1)
@@ -168,7 +168,7 @@ def test_manifest_rejects_an_entry_that_does_not_match_its_hash(tmp_path):
     data = json.loads((tmp_path / "manifest.json").read_text())
     data["runs"][spec.key]["spec"]["seed"] = 9
     (tmp_path / "manifest.json").write_text(json.dumps(data))
-    from pipeline.errors import InvalidInput
+    from wavebench.core.errors import InvalidInput
 
     with pytest.raises(InvalidInput, match="does not match"):
         Manifest.load(tmp_path)

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sim.scenarios import get_scenario
+from wavebench.core.scenarios import get_scenario
 
 #: Scenario of the demo: the seed paper's case.
 DEMO_SCENARIO = "i210-5lane-v1"
@@ -102,7 +102,7 @@ class BackgroundServer:
 
 def demo_token(data_dir: Path) -> str:
     """An admin token for the demo, kept (owner-readable only) in the data dir and reused."""
-    from web.auth import TokenStore
+    from wavebench.web.auth import TokenStore
 
     path = data_dir / "demo-token"
     tokens = TokenStore.in_data_dir(data_dir)
@@ -121,7 +121,7 @@ def simulate_runs(scenario_id: str, sim_dir: Path, duration: float, seed: int,
     """Simulate every demo run not simulated yet; returns name -> trajectory file."""
     from rich.progress import BarColumn, Progress, TimeRemainingColumn
 
-    from sim.run import simulate
+    from wavebench.sim.run import simulate
 
     sim_dir.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}

@@ -13,14 +13,14 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 
-from pipeline.errors import InvalidInput
-from pipeline.service import DEFAULT_DISTRIBUTION, Pipeline
-from web import plots, views
-from web.auth import Principal, require_admin, require_submitter
-from web.cache import RenderCache
-from web.conditional import cached_response
-from web.fastpath import PASS, CachedRead
-from web.models import (
+from wavebench.core.errors import InvalidInput
+from wavebench.pipeline.service import DEFAULT_DISTRIBUTION, Pipeline
+from wavebench.web import plots, views
+from wavebench.web.auth import Principal, require_admin, require_submitter
+from wavebench.web.cache import RenderCache
+from wavebench.web.conditional import cached_response
+from wavebench.web.fastpath import PASS, CachedRead
+from wavebench.web.models import (
     Accepted,
     Comparison,
     DistributionView,
@@ -30,8 +30,8 @@ from web.models import (
     RunView,
     ScenarioView,
 )
-from web.submission import metadata_from_fields
-from web.upload import receive
+from wavebench.web.submission import metadata_from_fields
+from wavebench.web.upload import receive
 
 _AUTH = {401: {"model": ErrorResponse, "description": "no or invalid token"}}
 _ADMIN = {**_AUTH, 403: {"model": ErrorResponse, "description": "the token is not an admin token"}}

@@ -19,13 +19,13 @@ from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 from starlette.types import Receive, Scope, Send
 
-from pipeline.service import Pipeline, create_pipeline
-from web import api, errors, pages, vendor
-from web.auth import TokenStore
-from web.cache import RenderCache
-from web.fastpath import FastReads
-from web.models import ErrorResponse
-from web.settings import WebSettings
+from wavebench.pipeline.service import Pipeline, create_pipeline
+from wavebench.web import api, errors, pages, vendor
+from wavebench.web.auth import TokenStore
+from wavebench.web.cache import RenderCache
+from wavebench.web.fastpath import FastReads
+from wavebench.web.models import ErrorResponse
+from wavebench.web.settings import WebSettings
 
 _HERE = Path(__file__).parent
 

@@ -19,7 +19,7 @@ from pathlib import Path
 from fastapi import Request, Security
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from pipeline.errors import Forbidden, InvalidInput, Unauthorized
+from wavebench.core.errors import Forbidden, InvalidInput, Unauthorized
 
 #: File name of the token database inside the data directory.
 TOKENS_DB = "tokens.sqlite"

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from fastapi import Request, Response
 
-from web.cache import Rendered
+from wavebench.web.cache import Rendered
 
 #: Headers of every cached response: caches must revalidate, and the body varies with encoding.
 _CACHE_HEADERS = {"Cache-Control": "no-cache", "Vary": "Accept-Encoding"}

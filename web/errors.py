@@ -16,7 +16,7 @@ from fastapi.responses import JSONResponse, Response
 from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from pipeline.errors import InvalidInput, Problem, WavebenchError
+from wavebench.core.errors import InvalidInput, Problem, WavebenchError
 
 log = logging.getLogger(__name__)
 

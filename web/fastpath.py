@@ -28,8 +28,8 @@ from urllib.parse import parse_qsl
 
 from starlette.types import Scope, Send
 
-from web.cache import RenderCache
-from web.conditional import Wire, accepts_gzip, etag_matches, wire
+from wavebench.web.cache import RenderCache
+from wavebench.web.conditional import Wire, accepts_gzip, etag_matches, wire
 
 log = logging.getLogger(__name__)
 

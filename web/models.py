@@ -11,7 +11,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
-from pipeline.service import RunMetadata, RunStatus
+from wavebench.pipeline.service import RunMetadata, RunStatus
 
 
 class ProblemModel(BaseModel):

@@ -6,14 +6,14 @@ from __future__ import annotations
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import HTMLResponse
 
-from pipeline.errors import InvalidInput, NotFound
-from pipeline.service import DEFAULT_DISTRIBUTION
-from sim.scenarios import SCENARIOS
-from web import views
-from web.api import MAX_COMPARED
-from web.cache import RenderCache
-from web.conditional import cached_response
-from web.fastpath import CachedRead
+from wavebench.core.errors import InvalidInput
+from wavebench.core.scenarios import SCENARIOS, get_scenario
+from wavebench.pipeline.service import DEFAULT_DISTRIBUTION
+from wavebench.web import views
+from wavebench.web.api import MAX_COMPARED
+from wavebench.web.cache import RenderCache
+from wavebench.web.conditional import cached_response
+from wavebench.web.fastpath import CachedRead
 
 
 def _page(request: Request, template: str, json_url: str | None, **context) -> HTMLResponse:
@@ -40,14 +40,13 @@ def create_router() -> APIRouter:
     @router.get("/leaderboard/{scenario_id}", response_class=HTMLResponse)
     async def leaderboard(request: Request, scenario_id: str,
                           distribution: str = Query(DEFAULT_DISTRIBUTION)) -> Response:
-        if scenario_id not in SCENARIOS:
-            raise NotFound(f"unknown scenario {scenario_id!r}")
+        scenario = get_scenario(scenario_id)
         api_url = f"/api/leaderboard/{scenario_id}"
         known = views.distributions()
 
         def render() -> bytes:
             return _html(request, "leaderboard.html", f"{api_url}?distribution={distribution}",
-                         scenario=SCENARIOS[scenario_id], distributions=known,
+                         scenario=scenario, distributions=known,
                          distribution_id=distribution, api_url=api_url).encode()
 
         if distribution not in {d.id for d in known}:  # not cached: the key space stays bounded

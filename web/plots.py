@@ -14,8 +14,8 @@ import pyarrow as pa
 from fastapi import APIRouter, Query, Request
 from pydantic import BaseModel, Field
 
-from pipeline.errors import NotFound
-from pipeline.service import DEFAULT_DISTRIBUTION, Pipeline
+from wavebench.core.errors import NotFound
+from wavebench.pipeline.service import DEFAULT_DISTRIBUTION, Pipeline
 
 #: Decimals kept in plot data: 0.01 m/s, 0.01 m/s^2 and 0.1 s / 0.1 m are below what a chart shows.
 _DECIMALS = 3

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from pipeline.settings import PipelineSettings
+from wavebench.pipeline.settings import PipelineSettings
 
 
 class WebSettings(PipelineSettings):

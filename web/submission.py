@@ -11,10 +11,10 @@ import json
 
 from pydantic import ValidationError
 
-from pipeline.errors import Forbidden, InvalidInput, Problem
-from pipeline.service import RunMetadata
-from web.auth import Principal
-from web.errors import invalid_from_validation
+from wavebench.core.errors import Forbidden, InvalidInput, Problem
+from wavebench.pipeline.service import RunMetadata
+from wavebench.web.auth import Principal
+from wavebench.web.errors import invalid_from_validation
 
 #: Fields a submission may carry; anything else is refused so typos do not pass silently.
 FIELDS = ("scenario_id", "scenario", "controller", "params", "param", "penetration", "engine",

@@ -17,7 +17,7 @@ from fastapi import Request
 from starlette.datastructures import UploadFile
 from starlette.formparsers import MultiPartException, MultiPartParser
 
-from pipeline.errors import InvalidInput, PayloadTooLarge
+from wavebench.core.errors import InvalidInput, PayloadTooLarge
 
 #: Bytes a multipart body may carry on top of the file: boundaries, part headers and the
 #: metadata fields.

@@ -15,7 +15,7 @@ from pathlib import Path
 from fastapi import APIRouter
 from fastapi.responses import FileResponse
 
-from pipeline.errors import NotFound, WavebenchError
+from wavebench.core.errors import NotFound, WavebenchError
 
 
 class VendorMissing(WavebenchError):

@@ -9,10 +9,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from pipeline.errors import NotFound
-from pipeline.service import DEFAULT_DISTRIBUTION, Pipeline, RunRecord
-from sim.scenarios import SCENARIOS, get_scenario
-from web.models import (
+from wavebench.core.errors import NotFound
+from wavebench.core.scenarios import SCENARIOS, get_scenario
+from wavebench.pipeline.service import DEFAULT_DISTRIBUTION, Pipeline, RunRecord
+from wavebench.web.models import (
     Comparison,
     DistributionView,
     Kpi,
@@ -140,7 +140,7 @@ def scenarios(pipeline: Pipeline) -> list[ScenarioView]:
 
 def distributions() -> list[DistributionView]:
     """The registered vehicle distributions."""
-    from energy.distributions import DISTRIBUTIONS
+    from wavebench.energy.distributions import DISTRIBUTIONS
 
     return [DistributionView(id=d.id, title=d.title) for d in DISTRIBUTIONS.values()]
 
@@ -168,8 +168,7 @@ def revision(pipeline: Pipeline) -> tuple[int, int]:
 
 def leaderboard(pipeline: Pipeline, scenario_id: str, distribution_id: str) -> Leaderboard:
     """The pipeline's ranked rows (rank, changes and drop flags come from its SQL); raises NotFound."""
-    if scenario_id not in SCENARIOS:
-        raise NotFound(f"unknown scenario {scenario_id!r}; known: {', '.join(sorted(SCENARIOS))}")
+    scenario = get_scenario(scenario_id)
     known = distributions()
     if distribution_id not in {d.id for d in known}:
         raise NotFound(f"unknown distribution {distribution_id!r}; known: {', '.join(d.id for d in known)}")
@@ -180,7 +179,7 @@ def leaderboard(pipeline: Pipeline, scenario_id: str, distribution_id: str) -> L
     out = [_leaderboard_row(r, params.get(r["run_id"], {})) for r in rows]
     base_id = next((r.get("baseline_run_id") for r in rows if r.get("baseline_run_id")), None)
     base_row = next((r for r in out if r.run_id == base_id), None)
-    return Leaderboard(scenario_id=scenario_id, scenario_title=SCENARIOS[scenario_id].title,
+    return Leaderboard(scenario_id=scenario_id, scenario_title=scenario.title,
                        distribution_id=distribution_id, distributions=known, baseline=base_row, rows=out)
 
 

@@ -6,7 +6,7 @@ Importing this package registers every built-in controller: ``follower-stopper``
 :func:`load_plugin` (see ``docs/controllers.md``).
 """
 
-from sim.controllers.base import (
+from wavebench.sim.controllers.base import (
     CONTROLLERS,
     Controller,
     Observation,
@@ -14,11 +14,11 @@ from sim.controllers.base import (
     parse_params,
     register_controller,
 )
-from sim.controllers.follower_stopper import FollowerStopper, FollowerStopperParams
-from sim.controllers.function import NoParams, register_function_controller
-from sim.controllers.idm_relaxation import IDMRelaxation, IDMRelaxationParams
-from sim.controllers.pi_saturation import PISaturation, PISaturationParams
-from sim.controllers.plugins import PluginError, load_env_plugins, load_plugin
+from wavebench.sim.controllers.follower_stopper import FollowerStopper, FollowerStopperParams
+from wavebench.sim.controllers.function import NoParams, register_function_controller
+from wavebench.sim.controllers.idm_relaxation import IDMRelaxation, IDMRelaxationParams
+from wavebench.sim.controllers.pi_saturation import PISaturation, PISaturationParams
+from wavebench.sim.controllers.plugins import PluginError, load_env_plugins, load_plugin
 
 __all__ = [
     "CONTROLLERS",

@@ -106,7 +106,7 @@ def make_controller(name: str, overrides: Mapping[str, Any] | None = None) -> Co
     """
     cls = CONTROLLERS.get(name)
     if cls is None and ":" in name:
-        from sim.controllers.plugins import load_plugin  # lazy: base stays importable on its own
+        from wavebench.sim.controllers.plugins import load_plugin  # lazy: base stays importable on its own
 
         source, _, attr = name.rpartition(":")
         module = load_plugin(source)

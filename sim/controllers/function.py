@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.controllers.base import Controller, Observation, register_controller
+from wavebench.sim.controllers.base import Controller, Observation, register_controller
 
 ControllerFn = Callable[[Observation, object], np.ndarray]
 

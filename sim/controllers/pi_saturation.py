@@ -26,7 +26,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from sim.controllers.base import Controller, Observation, register_controller
+from wavebench.sim.controllers.base import Controller, Observation, register_controller
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from types import ModuleType
 
-from pipeline.errors import InvalidInput
+from wavebench.core.errors import InvalidInput
 
 #: Environment variable listing plugins, separated like PATH (``os.pathsep``).
 PLUGINS_ENV = "WAVEBENCH_PLUGINS"

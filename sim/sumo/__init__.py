@@ -15,7 +15,7 @@ import importlib.util
 import os
 from typing import Any
 
-from pipeline.errors import WavebenchError
+from wavebench.core.errors import WavebenchError
 
 INSTALL_HINT = "pip install wavebench[sumo]"
 
@@ -42,7 +42,7 @@ def require_libsumo() -> Any:
 
 def run(*args: Any, **kwargs: Any) -> Any:
     """Run a scenario on SUMO; see :func:`sim.sumo.backend.run` for the arguments."""
-    from sim.sumo.backend import run as _run
+    from wavebench.sim.sumo.backend import run as _run
 
     return _run(*args, **kwargs)
 

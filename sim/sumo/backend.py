@@ -32,18 +32,18 @@ from typing import Any
 
 import numpy as np
 
-from sim.controllers import Controller, Observation, make_controller, parse_params
-from sim.engine import EngineParams, equilibrium_speed
-from sim.failsafe import SafetyBounds, apply_failsafe
-from sim.models import IDMParams, get_model, idm_accel
-from sim.noise import HUMAN_NOISE_STD, accel_noise, make_rng
-from sim.road import Road
-from sim.run import RunInfo, split_params
-from sim.scenarios import Scenario, get_scenario
-from sim.sumo.demand import CAV_PREFIX, HUMAN_PREFIX, Demand, write_demand
-from sim.sumo.network import Network, build_network
-from sim.sumo.trajectory import StepRows
-from sim.trajectory import TrajectoryWriter
+from wavebench.core.scenarios import Scenario, get_scenario
+from wavebench.sim.controllers import Controller, Observation, make_controller, parse_params
+from wavebench.sim.engine import EngineParams, equilibrium_speed
+from wavebench.sim.failsafe import SafetyBounds, apply_failsafe
+from wavebench.sim.models import IDMParams, get_model, idm_accel
+from wavebench.sim.noise import HUMAN_NOISE_STD, accel_noise, make_rng
+from wavebench.sim.road import Road
+from wavebench.sim.run import RunInfo, split_params
+from wavebench.sim.sumo.demand import CAV_PREFIX, HUMAN_PREFIX, Demand, write_demand
+from wavebench.sim.sumo.network import Network, build_network
+from wavebench.sim.sumo.trajectory import StepRows
+from wavebench.sim.trajectory import TrajectoryWriter
 
 #: [s] SUMO never teleports a vehicle stuck in a jam (its default would after 300 s).
 _NO_TELEPORT = "-1"
@@ -60,7 +60,7 @@ def _sumo_args(network: Network, routes: Path, scenario: Scenario, seed: int) ->
 
 
 def _import_libsumo() -> Any:
-    from sim.sumo import require_libsumo
+    from wavebench.sim.sumo import require_libsumo
 
     return require_libsumo()
 

@@ -22,10 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.models import IDMParams
-from sim.penetration import cav_mask
-from sim.scenarios import Scenario
-from sim.sumo.network import RING_EDGES, Network
+from wavebench.core.scenarios import Scenario
+from wavebench.sim.models import IDMParams
+from wavebench.sim.penetration import cav_mask
+from wavebench.sim.sumo.network import RING_EDGES, Network
 
 HUMAN_PREFIX = "human"
 CAV_PREFIX = "av"

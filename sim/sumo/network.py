@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from sim.scenarios import Scenario
+from wavebench.core.scenarios import Scenario
 
 #: Edges a ring is split into; more than one so SUMO has junctions to route a circular route over.
 RING_EDGES = 4

@@ -11,10 +11,10 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from energy import duckdb as energy_sql
-from energy import formula
-from energy.distributions import DISTRIBUTION_IDS, DISTRIBUTIONS, assign_models
-from energy.models import (
+from wavebench.energy import duckdb as energy_sql
+from wavebench.energy import formula
+from wavebench.energy.distributions import DISTRIBUTION_IDS, DISTRIBUTIONS, assign_models
+from wavebench.energy.models import (
     ENERGY_MODEL_IDS,
     ENERGY_MODELS,
     ENERGY_VERSION,

@@ -10,10 +10,10 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from energy import formula
-from energy.coefficients import FeasibilityBoundary
-from energy.formula import NUMPY, SQL, SqlExpr, literal, sql_result
-from energy.models import ENERGY_MODELS
+from wavebench.energy import formula
+from wavebench.energy.coefficients import FeasibilityBoundary
+from wavebench.energy.formula import NUMPY, SQL, SqlExpr, literal, sql_result
+from wavebench.energy.models import ENERGY_MODELS
 
 
 @pytest.fixture

@@ -12,8 +12,9 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from energy.coefficients import FeasibilityBoundary, PFMCoefficients
-from energy.models import (
+from wavebench.core.units import METERS_PER_MILE
+from wavebench.energy.coefficients import FeasibilityBoundary, PFMCoefficients
+from wavebench.energy.models import (
     ENERGY_MODEL_IDS,
     ENERGY_MODELS,
     ENERGY_VERSION,
@@ -28,7 +29,7 @@ from energy.models import (
     mpg,
     power_by_model,
 )
-from energy.units import FUELS, METERS_PER_MILE, Fuel, get_fuel
+from wavebench.energy.units import FUELS, Fuel, get_fuel
 
 REPO = Path(__file__).resolve().parents[2]
 # The test reads the shipped file itself rather than through the code under test.

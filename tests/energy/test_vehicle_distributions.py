@@ -15,7 +15,7 @@ import pyarrow as pa
 import pytest
 from scipy import stats
 
-from energy.distributions import (
+from wavebench.energy.distributions import (
     DISTRIBUTION_IDS,
     DISTRIBUTIONS,
     VEHICLE_TYPES,
@@ -25,7 +25,7 @@ from energy.distributions import (
     vehicle_unit,
     vehicle_units,
 )
-from energy.models import ENERGY_MODEL_IDS, ENERGY_MODELS
+from wavebench.energy.models import ENERGY_MODEL_IDS, ENERGY_MODELS
 
 REPO = Path(__file__).resolve().parents[2]
 RAW = json.loads((REPO / "energy" / "data" / "pfm_v1.json").read_text())

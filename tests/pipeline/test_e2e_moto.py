@@ -14,10 +14,10 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import keys
-from pipeline.factories import s3_client
-from pipeline.service import RunMetadata, create_pipeline
-from pipeline.worker import Worker
+from wavebench.pipeline import keys
+from wavebench.pipeline.factories import s3_client
+from wavebench.pipeline.service import RunMetadata, create_pipeline
+from wavebench.pipeline.worker import Worker
 
 
 def put_run(s3, bucket: str, run_id: str, path: Path, **meta) -> keys.RunKeys:
@@ -84,7 +84,7 @@ def test_same_event_twice_changes_nothing(pipeline, s3, s3_settings, ring_csv) -
     drain(pipeline)
     before = bucket_keys(s3, s3_settings.bucket)
     head = s3.head_object(Bucket=s3_settings.bucket, Key=layout.trajectory(ring_csv.name))
-    from pipeline.events import object_created
+    from wavebench.pipeline.events import object_created
 
     body = json.dumps(object_created(s3_settings.bucket, layout.trajectory(ring_csv.name),
                                      head["ContentLength"], head["ETag"]))

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import events, keys
-from pipeline.errors import InvalidInput, NotFound, PayloadTooLarge
-from pipeline.handlers import handler
-from pipeline.service import RunMetadata, create_pipeline
-from pipeline.settings import load_settings
+from wavebench.core.errors import InvalidInput, NotFound, PayloadTooLarge
+from wavebench.pipeline import events, keys
+from wavebench.pipeline.handlers import handler
+from wavebench.pipeline.service import RunMetadata, create_pipeline
+from wavebench.pipeline.settings import load_settings
 
 
 def meta(**kw) -> RunMetadata:

@@ -11,9 +11,9 @@ import pyarrow as pa
 import pytest
 import yaml
 
-from pipeline import keys
-from pipeline.leaderboard import BASE_COLUMNS
-from pipeline.trajectories import TRAJECTORY_ENERGY_SCHEMA
+from wavebench.pipeline import keys
+from wavebench.pipeline.leaderboard import BASE_COLUMNS
+from wavebench.pipeline.trajectories import TRAJECTORY_ENERGY_SCHEMA
 
 TEMPLATE = Path(__file__).resolve().parents[2] / "infra" / "template.yaml"
 GLUE_TYPES = {pa.float64(): "double", pa.string(): "string", pa.int32(): "int", pa.int64(): "bigint",
@@ -65,7 +65,7 @@ def test_template_passes_cfn_lint_and_sam_translator(tmp_path: Path) -> None:
     assert mapping["Properties"]["FunctionResponseTypes"] == ["ReportBatchItemFailures"]
     assert mapping["Properties"]["EventSourceArn"] == {"Fn::GetAtt": ["RunsQueue", "Arn"]}
     function = resources["ProcessRunFunction"]["Properties"]
-    assert function["Handler"] == "pipeline.handlers.handler"
+    assert function["Handler"] == "wavebench.pipeline.handlers.handler"
     assert function["Role"] == {"Fn::GetAtt": ["ProcessRunRole", "Arn"]}
     # No role the translator made on its own (it would carry a broad managed policy).
     assert [k for k, r in resources.items() if r["Type"] == "AWS::IAM::Role"] == ["ProcessRunRole"]
@@ -81,7 +81,7 @@ def test_wiring_matches_the_code() -> None:
     assert policy["Principal"] == {"Service": "s3.amazonaws.com"} and policy["Action"] == "sqs:SendMessage"
     env = res["ProcessRunFunction"]["Properties"]["Environment"]["Variables"]
     assert env["WAVEBENCH_STORE"] == "s3" and env["WAVEBENCH_QUEUE_URL"] == {"Ref": "RunsQueue"}
-    from pipeline.handlers import handler  # the Handler string names a real function
+    from wavebench.pipeline.handlers import handler  # the Handler string names a real function
 
     assert callable(handler)
 

@@ -11,14 +11,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from energy.distributions import assign_models
-from energy.models import fuel_rate_by_model, gallons_per_gram, infeasible_by_model, power_by_model
-from energy.units import METERS_PER_MILE
-from pipeline.errors import TrajectoryError
-from pipeline.kpis import QUERY_VERSION, RUN_ORDER, KpiParams, compute_kpis
-from pipeline.schema import SCHEMA
-from sim.controllers.follower_stopper import FollowerStopperParams, thresholds
-from sim.scenarios import get_scenario
+from wavebench.core.errors import TrajectoryError
+from wavebench.core.scenarios import get_scenario
+from wavebench.core.trajectory import SCHEMA
+from wavebench.core.units import METERS_PER_MILE
+from wavebench.energy.distributions import assign_models
+from wavebench.energy.models import fuel_rate_by_model, gallons_per_gram, infeasible_by_model, power_by_model
+from wavebench.pipeline.kpis import QUERY_VERSION, RUN_ORDER, KpiParams, compute_kpis
+from wavebench.sim.controllers.follower_stopper import FollowerStopperParams, thresholds
 
 DT = 0.4  # [s]
 CHECKS = json.loads((Path(__file__).resolve().parents[2] / "energy" / "data" / "pfm_v1.json").read_text())["checks"]

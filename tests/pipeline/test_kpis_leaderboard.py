@@ -6,8 +6,8 @@ import duckdb
 import pyarrow as pa
 import pytest
 
-from pipeline.errors import InvalidInput
-from pipeline.kpis import leaderboard
+from wavebench.core.errors import InvalidInput
+from wavebench.pipeline.kpis import leaderboard
 
 
 def run_kpis(rows: list[tuple]) -> pa.Table:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 
-from pipeline.neighbours import derive_neighbours, followers_of, leader_rows
+from wavebench.pipeline.neighbours import derive_neighbours, followers_of, leader_rows
 
 # Two time stamps [0.01 s]. At t=0 on edge "e", lane 0: a (10 m) behind b (30 m); c alone in lane 1.
 # At t=40: a and b again, and d on the next edge "f", which the queues of "e" cannot see.

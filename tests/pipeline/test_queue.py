@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
-from pipeline.queue import LocalQueue, SqsQueue
+from wavebench.pipeline.queue import LocalQueue, SqsQueue
 
 
 def test_visibility_timeout_hides_then_redelivers(tmp_path: Path) -> None:
@@ -88,7 +88,7 @@ def test_concurrent_receivers_never_share_a_message(tmp_path: Path) -> None:
 
 
 def test_sqs_queue_over_moto(s3_settings) -> None:
-    from pipeline.factories import sqs_client
+    from wavebench.pipeline.factories import sqs_client
 
     q = SqsQueue(sqs_client(s3_settings), s3_settings.queue_url)
     # The bucket notification's s3:TestEvent is the first message; drain it.

@@ -16,9 +16,10 @@ import pyarrow.parquet as pq
 import pytest
 import sumo
 
-from pipeline import formats, readers, schema, sources
-from pipeline.errors import TrajectoryError
-from pipeline.readers import convert_to_parquet, iter_trajectory
+from wavebench.core import trajectory as contract
+from wavebench.core.errors import TrajectoryError
+from wavebench.pipeline import formats, readers, sources
+from wavebench.pipeline.readers import convert_to_parquet, iter_trajectory
 
 DATA = Path(__file__).parent / "data"
 DOC = Path(__file__).parents[2] / "docs" / "trajectory-format.md"
@@ -68,7 +69,7 @@ def _convert(src: Path, tmp_path: Path, **kw) -> tuple[pa.Table, object]:
     dst = tmp_path / f"{src.name}.out.parquet"
     report = convert_to_parquet(src, dst, **kw)
     table = pq.read_table(dst)
-    assert table.schema.equals(schema.SCHEMA)
+    assert table.schema.equals(contract.SCHEMA)
     return table, report
 
 
@@ -264,7 +265,7 @@ def _full_table() -> pa.Table:
                          target_accel_with_noise_no_failsafe=None, target_accel_no_noise_with_failsafe=None,
                          realized_accel=-0.125, road_grade=0.01, edge_id="main", lane_id=1, distance=7.5 * k,
                          relative_position=-9.5 + 7.5 * k, vehicle_type="human", source_id="sub-1", run_id="r0"))
-    return pa.Table.from_pylist(rows, schema=schema.SCHEMA)
+    return pa.Table.from_pylist(rows, schema=contract.SCHEMA)
 
 
 @pytest.mark.parametrize("kind", ["parquet", "csv", "csv.gz"])
@@ -418,7 +419,7 @@ def test_docs_list_every_column_with_unit_and_requirement():
         m = re.match(r"\|\s*`(\w+)`\s*\|\s*([^|]*)\|\s*([^|]*)\|\s*(required|optional)\s*\|", line)
         if m:
             rows[m.group(1)] = (m.group(3).strip(), m.group(4))
-    for col in schema.COLUMNS:
+    for col in contract.COLUMNS:
         assert col.name in rows, col.name
         unit, need = rows[col.name]
         assert unit == (col.unit or "-"), col.name
@@ -431,7 +432,7 @@ def test_docs_list_every_column_with_unit_and_requirement():
 @pytest.fixture(scope="session")
 def sim_run(tmp_path_factory) -> Path:
     """Our simulator's own Parquet (every column of the contract), several edges, lanes and CAVs."""
-    from sim.run import simulate
+    from wavebench.sim.run import simulate
 
     out = tmp_path_factory.mktemp("sim") / "i210.parquet"
     simulate("i210-5lane-v1", "follower-stopper", penetration=0.1, duration=90, out=out, chunk_rows=4000)
@@ -440,7 +441,7 @@ def sim_run(tmp_path_factory) -> Path:
 
 def test_simulator_parquet_passes_through_unchanged(sim_run, tmp_path):
     raw = pq.read_table(sim_run)
-    assert raw.schema.equals(schema.SCHEMA) and raw.num_rows > 10_000
+    assert raw.schema.equals(contract.SCHEMA) and raw.num_rows > 10_000
     assert {"ghost", "i210"} <= set(raw["edge_id"].to_pylist()) and "av" in raw["vehicle_type"].to_pylist()
     # The simulator leaves the acceleration of a vehicle's first sample empty, once per vehicle.
     vehicles = len(set(raw["id"].to_pylist()))
@@ -502,7 +503,7 @@ def test_output_encodings(sim_run, tmp_path):
     group = pq.ParquetFile(dst).metadata.row_group(0)
     for i in range(group.num_columns):
         col = group.column(i)
-        field = schema.SCHEMA.field(col.path_in_schema)
+        field = contract.SCHEMA.field(col.path_in_schema)
         assert col.compression == "SNAPPY", col.path_in_schema
         dictionary = any("DICTIONARY" in e for e in col.encodings)
         assert dictionary == (not pa.types.is_floating(field.type)), (col.path_in_schema, col.encodings)

@@ -12,11 +12,18 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from energy.duckdb import register as register_energy
-from pipeline import sqlrun
-from pipeline.kpis import LEADERBOARD_ORDER, QUERY_VERSION, RUN_ORDER, KpiParams, compute_kpis, leaderboard
-from pipeline.schema import DENOISED_ACCEL_PREFERENCE, SCHEMA
-from sim.scenarios import SCENARIOS
+from wavebench.core.scenarios import SCENARIOS
+from wavebench.core.trajectory import DENOISED_ACCEL_PREFERENCE, SCHEMA
+from wavebench.energy.duckdb import register as register_energy
+from wavebench.pipeline import sqlrun
+from wavebench.pipeline.kpis import (
+    LEADERBOARD_ORDER,
+    QUERY_VERSION,
+    RUN_ORDER,
+    KpiParams,
+    compute_kpis,
+    leaderboard,
+)
 
 ALL_STEPS = RUN_ORDER + LEADERBOARD_ORDER
 RUN_KPIS_SCHEMA = pa.schema([

@@ -8,16 +8,16 @@ from pathlib import Path
 import pyarrow as pa
 import pytest
 
-from pipeline import events, keys
-from pipeline.errors import NotFound
-from pipeline.store import LocalStore, S3Store
+from wavebench.core.errors import NotFound
+from wavebench.pipeline import events, keys
+from wavebench.pipeline.store import LocalStore, S3Store
 
 
 @pytest.fixture(params=["local", "s3"])
 def store(request, tmp_path: Path):
     if request.param == "local":
         return LocalStore(tmp_path / "bucket", "wb-local")
-    from pipeline.factories import s3_client
+    from wavebench.pipeline.factories import s3_client
 
     settings = request.getfixturevalue("s3_settings")
     return S3Store(s3_client(settings), settings.bucket)

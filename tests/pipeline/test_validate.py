@@ -6,10 +6,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline import sources
-from pipeline.errors import Problem, TrajectoryError
-from pipeline.readers import convert_to_parquet, iter_trajectory
-from pipeline.validate import MAX_PROBLEMS
+from wavebench.core.errors import Problem, TrajectoryError
+from wavebench.pipeline import sources
+from wavebench.pipeline.readers import convert_to_parquet, iter_trajectory
+from wavebench.pipeline.validate import MAX_PROBLEMS
 
 HEADER = "time_step,id,x,speed\n"
 GOOD = "0.0,a,10,5\n0.0,b,0,5\n0.4,a,12,5\n0.4,b,2,5\n0.8,a,14,5\n0.8,b,4,5\n"

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.controllers import (
+from wavebench.sim.controllers import (
     CONTROLLERS,
     FollowerStopperParams,
     IDMRelaxationParams,
@@ -21,8 +21,8 @@ from sim.controllers import (
     make_controller,
     register_function_controller,
 )
-from sim.controllers.follower_stopper import command_speed, region
-from sim.models import IDMParams, idm_accel
+from wavebench.sim.controllers.follower_stopper import command_speed, region
+from wavebench.sim.models import IDMParams, idm_accel
 
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "controllers.md"
 

@@ -8,14 +8,14 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline.schema import SCHEMA
-from sim.controllers import CONTROLLERS
-from sim.engine import Engine, EngineParams
-from sim.failsafe import SafetyBounds
-from sim.penetration import cav_mask
-from sim.run import simulate
-from sim.scenarios import SCENARIOS, get_scenario
-from sim.trajectory import TrajectoryWriter, dictionary_column
+from wavebench.core.scenarios import SCENARIOS, get_scenario
+from wavebench.core.trajectory import SCHEMA
+from wavebench.sim.controllers import CONTROLLERS
+from wavebench.sim.engine import Engine, EngineParams
+from wavebench.sim.failsafe import SafetyBounds
+from wavebench.sim.penetration import cav_mask
+from wavebench.sim.run import simulate
+from wavebench.sim.trajectory import TrajectoryWriter, dictionary_column
 
 #: Short runs: long enough for rings to interact and roads to fill past their first segment.
 SHORT = {"ring-22-v1": 60.0, "highway-1lane-v1": 150.0, "i210-5lane-v1": 120.0}
@@ -153,7 +153,7 @@ def test_ring_cavs_and_road_cavs_follow_the_penetration():
 
 
 def _controller():
-    from sim.controllers import make_controller
+    from wavebench.sim.controllers import make_controller
 
     return make_controller("follower-stopper")
 

@@ -6,8 +6,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from sim.lanechange import MobilParams
-from sim.run import build_engine, simulate
+from wavebench.sim.lanechange import MobilParams
+from wavebench.sim.run import build_engine, simulate
 
 
 def _change_steps(params: dict, steps: int) -> tuple[set[int], int]:

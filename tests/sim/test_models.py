@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from sim.models import (
+from wavebench.sim.models import (
     MODELS,
     IDMParams,
     OVFTLParams,

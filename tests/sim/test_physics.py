@@ -7,12 +7,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from sim.controllers.base import Controller
-from sim.engine import Engine, EngineParams
-from sim.failsafe import SafetyBounds, apply_failsafe, is_safe_pair, safe_accel
-from sim.kinematics import ballistic_step
-from sim.models import IDMParams, idm_equilibrium_gap
-from sim.scenarios import Scenario, Segment, get_scenario
+from wavebench.core.scenarios import Scenario, Segment, get_scenario
+from wavebench.sim.controllers.base import Controller
+from wavebench.sim.engine import Engine, EngineParams
+from wavebench.sim.failsafe import SafetyBounds, apply_failsafe, is_safe_pair, safe_accel
+from wavebench.sim.kinematics import ballistic_step
+from wavebench.sim.models import IDMParams, idm_equilibrium_gap
 
 
 class Standstill(Controller):

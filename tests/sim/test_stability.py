@@ -10,9 +10,16 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from sim.models import MODELS, IDMParams, OVFTLParams, equilibrium_gap
-from sim.stability import alphas, amplification, analyze, partial_derivatives, plot, stability_lambda
 from wavebench.cli import app
+from wavebench.sim.models import MODELS, IDMParams, OVFTLParams, equilibrium_gap
+from wavebench.sim.stability import (
+    alphas,
+    amplification,
+    analyze,
+    partial_derivatives,
+    plot,
+    stability_lambda,
+)
 
 RING_DENSITY = 1000.0 * 22 / 230.0  # [veh/km] Sugiyama's ring
 

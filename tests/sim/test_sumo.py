@@ -9,27 +9,27 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 import pytest
 
-import sim.sumo
-from pipeline.schema import SCHEMA, vehicle_type_from_id
-from sim.failsafe import SafetyBounds
-from sim.scenarios import SCENARIOS, get_scenario
-from sim.sumo.network import build_network, read_lanes
+from wavebench.core.scenarios import SCENARIOS, get_scenario
+from wavebench.core.trajectory import SCHEMA, vehicle_type_from_id
+from wavebench.sim import sumo
+from wavebench.sim.failsafe import SafetyBounds
+from wavebench.sim.sumo.network import build_network, read_lanes
 
 pytestmark = pytest.mark.sumo
 
 
 def test_sumo_is_available() -> None:
-    assert sim.sumo.available()
-    assert sim.sumo.require_libsumo().__name__ == "libsumo"
+    assert sumo.available()
+    assert sumo.require_libsumo().__name__ == "libsumo"
 
 
 def test_missing_libsumo_gives_install_hint(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:
-    real = sim.sumo.importlib.util.find_spec
-    monkeypatch.setattr(sim.sumo.importlib.util, "find_spec",
+    real = sumo.importlib.util.find_spec
+    monkeypatch.setattr(sumo.importlib.util, "find_spec",
                         lambda name, *a: None if name == "libsumo" else real(name, *a))
-    assert not sim.sumo.available()
-    with pytest.raises(sim.sumo.SumoUnavailable, match=r"pip install wavebench\[sumo\]"):
-        sim.sumo.run("ring-22-v1", duration=1.0, out=tmp_path / "t.parquet")
+    assert not sumo.available()
+    with pytest.raises(sumo.SumoUnavailable, match=r"pip install wavebench\[sumo\]"):
+        sumo.run("ring-22-v1", duration=1.0, out=tmp_path / "t.parquet")
 
 
 @pytest.mark.parametrize("scenario_id", sorted(SCENARIOS))
@@ -58,7 +58,7 @@ def test_network_has_the_scenarios_length_and_lanes(scenario_id: str, tmp_path) 
 @pytest.fixture(scope="module")
 def ring_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("ring") / "ring.parquet"
-    info = sim.sumo.run("ring-22-v1", controller="follower-stopper", penetration=0.05, duration=240.0,
+    info = sumo.run("ring-22-v1", controller="follower-stopper", penetration=0.05, duration=240.0,
                         seed=3, out=out)
     return info, pq.read_table(out)
 
@@ -99,15 +99,15 @@ def test_sumo_executes_our_commands_exactly(ring_run) -> None:
 
 def test_numpy_engine_parameters_are_refused(tmp_path) -> None:
     with pytest.raises(ValueError, match=r"lc\.politeness"):
-        sim.sumo.run("ring-22-v1", params={"lc.politeness": 0.5}, duration=1.0, out=tmp_path / "t.parquet")
+        sumo.run("ring-22-v1", params={"lc.politeness": 0.5}, duration=1.0, out=tmp_path / "t.parquet")
     with pytest.raises(ValueError, match="max_deccel"):
-        sim.sumo.run("ring-22-v1", params={"failsafe.max_deccel": 5}, duration=1.0, out=tmp_path / "t.parquet")
+        sumo.run("ring-22-v1", params={"failsafe.max_deccel": 5}, duration=1.0, out=tmp_path / "t.parquet")
 
 
 def test_same_seed_same_trajectory_other_seed_differs(tmp_path) -> None:
     paths = [tmp_path / f"{k}.parquet" for k in range(3)]
     for path, seed in zip(paths, (7, 7, 8), strict=True):
-        sim.sumo.run("ring-22-v1", duration=60.0, seed=seed, out=path)
+        sumo.run("ring-22-v1", duration=60.0, seed=seed, out=path)
     a, b, c = (pq.read_table(p) for p in paths)
     assert a.equals(b)
     assert not a.equals(c)
@@ -116,7 +116,7 @@ def test_same_seed_same_trajectory_other_seed_differs(tmp_path) -> None:
 def test_highway_run_with_cavs_writes_csv_in_the_schema(tmp_path) -> None:
     scenario = get_scenario("highway-1lane-v1")
     out = tmp_path / "hw.csv"
-    info = sim.sumo.run(scenario, controller="follower-stopper", params={"v_des": 20.0},
+    info = sumo.run(scenario, controller="follower-stopper", params={"v_des": 20.0},
                         penetration=0.1, duration=160.0, out=out)
     table = pacsv.read_csv(out, convert_options=pacsv.ConvertOptions(column_types=SCHEMA))
     assert table.schema.equals(SCHEMA)
@@ -140,7 +140,7 @@ def test_leaders_are_the_next_vehicle_in_the_lane_on_a_multilane_road(tmp_path) 
     scenario = dataclasses.replace(base, id="i210-3lane-test", lanes=3)
     workdir = tmp_path / "work"
     out = tmp_path / "i210.parquet"
-    sim.sumo.run(scenario, controller="follower-stopper", params={"v_des": 10.0}, penetration=0.1,
+    sumo.run(scenario, controller="follower-stopper", params={"v_des": 10.0}, penetration=0.1,
                  duration=150.0, out=out, workdir=workdir)
     d = pq.read_table(out).to_pandas()
     assert (workdir / "net.net.xml").is_file() and d.lane_id.nunique() == 3

@@ -14,9 +14,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-import sim.sumo
-from sim.run import simulate
-from sim.scenarios import Scenario, get_scenario
+from wavebench.core.scenarios import Scenario, get_scenario
+from wavebench.sim import sumo
+from wavebench.sim.run import simulate
 
 pytestmark = pytest.mark.sumo
 
@@ -51,7 +51,7 @@ def test_engines_agree_on_mean_speed_and_throughput(scenario_id: str, duration: 
     numpy_file = tmp_path / "numpy.parquet"
     simulate(scenario, duration=duration, seed=0, out=numpy_file)
     sumo_file = tmp_path / "sumo.parquet"
-    info = sim.sumo.run(scenario, duration=duration, seed=0, out=sumo_file)
+    info = sumo.run(scenario, duration=duration, seed=0, out=sumo_file)
     assert info.collisions == 0
     v_np, q_np = _figures(numpy_file, scenario, t0)
     v_su, q_su = _figures(sumo_file, scenario, t0)

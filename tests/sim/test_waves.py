@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim.batch import simulate_batch
-from sim.controllers import make_controller
-from sim.engine import Engine
-from sim.models import IDMParams
-from sim.scenarios import get_scenario
-from sim.stability import analyze
+from wavebench.core.scenarios import get_scenario
+from wavebench.sim.batch import simulate_batch
+from wavebench.sim.controllers import make_controller
+from wavebench.sim.engine import Engine
+from wavebench.sim.models import IDMParams
+from wavebench.sim.stability import analyze
 
 SEEDS = range(4)
 DURATION = 500.0  # [s]

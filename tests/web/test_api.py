@@ -8,7 +8,7 @@ import io
 import pyarrow.csv as pacsv
 from conftest import MAX_UPLOAD, SCENARIO
 
-from pipeline.schema import REQUIRED
+from wavebench.core.trajectory import REQUIRED
 
 
 def _error(response, status: int, code: str) -> dict:

@@ -7,7 +7,7 @@ import sqlite3
 import pytest
 from conftest import SCENARIO
 
-from web.auth import TOKENS_DB, TokenStore, digest
+from wavebench.web.auth import TOKENS_DB, TokenStore, digest
 
 
 def _code(response) -> tuple[int, str]:
@@ -26,7 +26,7 @@ def test_tokens_are_stored_only_as_sha256(tmp_path):
 
 
 def test_token_names_must_not_be_empty(tmp_path):
-    from pipeline.errors import InvalidInput
+    from wavebench.core.errors import InvalidInput
 
     with pytest.raises(InvalidInput, match="name"):
         TokenStore.in_data_dir(tmp_path).create("  ")

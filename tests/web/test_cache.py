@@ -7,7 +7,7 @@ import threading
 
 import pytest
 
-from web.cache import RenderCache
+from wavebench.web.cache import RenderCache
 
 
 def test_same_fingerprint_is_served_from_cache_and_a_new_one_renders():

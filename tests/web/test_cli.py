@@ -14,7 +14,7 @@ from conftest import SCENARIO
 from typer.testing import CliRunner
 
 from wavebench.cli import app
-from web.auth import TokenStore
+from wavebench.web.auth import TokenStore
 
 WAVEBENCH = Path(sys.executable).with_name("wavebench")
 

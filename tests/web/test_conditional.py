@@ -7,9 +7,9 @@ import gzip
 
 from conftest import SCENARIO
 
-from pipeline.catalog import Catalog
-from web.cache import Rendered
-from web.conditional import accepts_gzip, etag_matches
+from wavebench.pipeline.catalog import Catalog
+from wavebench.web.cache import Rendered
+from wavebench.web.conditional import accepts_gzip, etag_matches
 
 BOARD = f"/api/leaderboard/{SCENARIO}"
 

@@ -15,10 +15,10 @@ import httpx
 import pytest
 from conftest import SCENARIO, serving
 
-from web.app import create_app
-from web.cache import RenderCache
-from web.conditional import wire
-from web.fastpath import CachedRead, FastReads, _only_param
+from wavebench.web.app import create_app
+from wavebench.web.cache import RenderCache
+from wavebench.web.conditional import wire
+from wavebench.web.fastpath import CachedRead, FastReads, _only_param
 
 BOARD = f"/api/leaderboard/{SCENARIO}"
 PAGE = f"/leaderboard/{SCENARIO}"

@@ -14,8 +14,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline.schema import SCHEMA
-from sim.scenarios import get_scenario
+from wavebench.core.scenarios import get_scenario
+from wavebench.core.trajectory import SCHEMA
 
 VEHICLE_LENGTH = 5.0  # [m]
 

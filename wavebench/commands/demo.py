@@ -33,16 +33,16 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.table import Table
 
-        from sim.scenarios import get_scenario
         from wavebench import demo as d
-        from web.app import create_app
-        from web.settings import WebSettings
+        from wavebench.core.scenarios import UnknownScenario, get_scenario
+        from wavebench.web.app import create_app
+        from wavebench.web.settings import WebSettings
 
         console = Console()
         try:
             get_scenario(scenario)
-        except KeyError as exc:
-            console.print(f"[red]error:[/] {exc.args[0]}")
+        except UnknownScenario as exc:
+            console.print(f"[red]error:[/] {exc.message}")
             raise typer.Exit(2) from None
         total = d.demo_duration(scenario, quick, duration)
         data.mkdir(parents=True, exist_ok=True)

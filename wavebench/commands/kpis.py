@@ -22,14 +22,14 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Compute every KPI of one run: fuel economy per vehicle distribution, throughput, speeds,
         safety, lane changes and more (docs/kpis.md)."""
-        from pipeline.errors import WavebenchError
-        from pipeline.kpis import compute_kpis
-        from sim.scenarios import get_scenario
+        from wavebench.core.errors import WavebenchError
+        from wavebench.core.scenarios import get_scenario
+        from wavebench.pipeline.kpis import compute_kpis
 
         try:
             chosen = get_scenario(scenario) if scenario else None
-        except KeyError as exc:
-            typer.echo(f"error: {exc.args[0]}", err=True)
+        except WavebenchError as exc:
+            typer.echo(f"error: {exc.message}", err=True)
             raise typer.Exit(2) from None
         if not file.is_file():
             typer.echo(f"error: {file}: no such file", err=True)
@@ -51,7 +51,7 @@ def register(app: typer.Typer) -> None:
 
 def _as_parquet(src: Path, tmp: Path) -> Path:
     """A validated copy of ``src`` in the schema (any accepted format); nothing is trusted unchecked."""
-    from pipeline.readers import convert_to_parquet
+    from wavebench.pipeline.readers import convert_to_parquet
 
     dst = tmp / "trajectory.parquet"
     convert_to_parquet(src, dst)

@@ -17,9 +17,9 @@ def register(app: typer.Typer) -> None:
                                              help="Rebuild the catalog from the store first."),
     ) -> None:
         """Recompute KPI results after an energy-model or query change (see `wavebench kpis`)."""
-        from pipeline.errors import WavebenchError
-        from pipeline.service import create_pipeline
-        from pipeline.settings import load_settings
+        from wavebench.core.errors import WavebenchError
+        from wavebench.pipeline.service import create_pipeline
+        from wavebench.pipeline.settings import load_settings
 
         if (run is None) == (not all_runs):
             typer.echo("error: give exactly one of --run ID or --all", err=True)

@@ -27,8 +27,8 @@ def _freeze() -> None:
 def worker_app():
     """App factory of each ``--workers`` process (uvicorn imports it by name): settings from the
     environment, which ``serve`` fills in before it starts the workers."""
-    from web.app import create_app
-    from web.settings import WebSettings
+    from wavebench.web.app import create_app
+    from wavebench.web.settings import WebSettings
 
     app = create_app(WebSettings())
     _freeze()
@@ -52,9 +52,9 @@ def register(app: typer.Typer) -> None:
         """Serve the leaderboard, its JSON API and the upload endpoint."""
         import uvicorn
 
-        from pipeline.service import create_pipeline
-        from web.app import create_app
-        from web.settings import WebSettings
+        from wavebench.pipeline.service import create_pipeline
+        from wavebench.web.app import create_app
+        from wavebench.web.settings import WebSettings
 
         overrides: dict[str, object] = {"run_consumer": consumer and workers == 1}
         if data is not None:

@@ -35,16 +35,17 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-        from pipeline.errors import WavebenchError
-        from sim.controllers import CONTROLLERS, load_plugin
-        from sim.scenarios import SCENARIOS
-        from sim.trajectory import trajectory_format
+        from wavebench.core.errors import WavebenchError
+        from wavebench.core.scenarios import UnknownScenario, get_scenario
+        from wavebench.sim.controllers import CONTROLLERS, load_plugin
+        from wavebench.sim.trajectory import trajectory_format
 
         if engine not in ENGINES:
             raise typer.BadParameter(f"unknown engine {engine!r}; use numpy or sumo", param_hint="--engine")
-        if scenario not in SCENARIOS:
-            raise typer.BadParameter(f"unknown scenario {scenario!r}; known: {', '.join(sorted(SCENARIOS))}",
-                                     param_hint="SCENARIO")
+        try:
+            chosen = get_scenario(scenario)
+        except UnknownScenario as exc:
+            raise typer.BadParameter(exc.message, param_hint="SCENARIO") from None
         try:
             trajectory_format(out)
         except ValueError as exc:
@@ -63,7 +64,7 @@ def register(app: typer.Typer) -> None:
         columns = (TextColumn(f"{scenario} [{engine}]"), BarColumn(), TextColumn("{task.completed:.0f}/{task.total:.0f} s"),
                    TimeElapsedColumn(), TimeRemainingColumn())
         with Progress(*columns, console=console, transient=True) as bar:
-            total_s = duration if duration is not None else SCENARIOS[scenario].duration
+            total_s = duration if duration is not None else chosen.duration
             task = bar.add_task("simulate", total=total_s)
 
             def progress(done: float, total: float) -> None:
@@ -87,18 +88,18 @@ def register(app: typer.Typer) -> None:
 
 def _run(engine, scenario, controller, penetration, overrides, seed, duration, out, progress):
     if engine == "sumo":
-        import sim.sumo
+        from wavebench.sim import sumo
 
         params = dict(overrides)
         human = None
         human_keys = {k for k in params if k.startswith("human.")}
         if human_keys:
-            from sim.models import make_model_params
+            from wavebench.sim.models import make_model_params
 
             human = make_model_params("idm", {k.split(".", 1)[1]: params.pop(k) for k in human_keys})
-        return sim.sumo.run(scenario, controller=controller, penetration=penetration, params=params, seed=seed,
+        return sumo.run(scenario, controller=controller, penetration=penetration, params=params, seed=seed,
                             duration=duration, out=out, progress=progress, human=human)
-    from sim.run import simulate as run_numpy
+    from wavebench.sim.run import simulate as run_numpy
 
     return run_numpy(scenario, controller=controller, penetration=penetration, params=overrides, seed=seed,
                      duration=duration, out=out, progress=progress)

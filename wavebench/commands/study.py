@@ -92,7 +92,8 @@ def paper(
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from pipeline.errors import WavebenchError
+    from wavebench.core.errors import WavebenchError
+    from wavebench.core.scenarios import UnknownScenario
     from wavebench.study.executors import make_executor
     from wavebench.study.paper import run_paper_study
     from wavebench.study.plan import paper_plan, resolve_duration
@@ -106,8 +107,10 @@ def paper(
                            penetrations=parse_floats(penetrations, "--penetrations"),
                            v_des=parse_floats(v_des, "--v-des"), gammas=parse_floats(gammas, "--gammas"),
                            follower_stopper=follower_stopper)
-    except (KeyError, ValueError) as exc:
-        raise typer.BadParameter(str(exc).strip("'\"")) from None
+    except UnknownScenario as exc:
+        raise typer.BadParameter(exc.message) from None
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
     try:
         target = make_target(data_dir=data, url=url, token=token)
     except ValueError as exc:

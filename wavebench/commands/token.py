@@ -11,7 +11,7 @@ token_app = typer.Typer(help="Create and list API tokens (stored hashed in the d
 
 
 def _data_dir(data: Path | None) -> Path:
-    from pipeline.settings import load_settings
+    from wavebench.pipeline.settings import load_settings
 
     return load_settings(data_dir=data).data_dir
 
@@ -23,7 +23,7 @@ def create(
     data: Path | None = typer.Option(None, "--data", help="Data directory (default: WAVEBENCH_DATA_DIR)."),
 ) -> None:
     """Create a token and print it (it is shown only this once)."""
-    from web.auth import TokenStore
+    from wavebench.web.auth import TokenStore
 
     typer.echo(TokenStore.in_data_dir(_data_dir(data)).create(name, admin=admin))
 
@@ -33,7 +33,7 @@ def list_tokens(
     data: Path | None = typer.Option(None, "--data", help="Data directory (default: WAVEBENCH_DATA_DIR)."),
 ) -> None:
     """List token holders (the tokens themselves are not stored)."""
-    from web.auth import TokenStore
+    from wavebench.web.auth import TokenStore
 
     for p in TokenStore.in_data_dir(_data_dir(data)).names():
         typer.echo(f"{p.name}\t{'admin' if p.admin else 'submitter'}")

@@ -29,8 +29,8 @@ def register(app: typer.Typer) -> None:
         """
         import logging
 
-        from pipeline.errors import WavebenchError
-        from pipeline.settings import load_settings
+        from wavebench.core.errors import WavebenchError
+        from wavebench.pipeline.settings import load_settings
 
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
         try:
@@ -41,8 +41,8 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2) from None
         if provision:
             _provision(settings)
-        from pipeline.service import create_pipeline
-        from pipeline.worker import Worker
+        from wavebench.pipeline.service import create_pipeline
+        from wavebench.pipeline.worker import Worker
 
         pipeline = create_pipeline(settings)
         where = settings.queue_url if settings.store == "s3" else settings.data_dir
@@ -61,8 +61,8 @@ def register(app: typer.Typer) -> None:
 def _provision(settings) -> None:
     import typer
 
-    from pipeline.factories import s3_client, sqs_client
-    from pipeline.provision import provision
+    from wavebench.pipeline.factories import s3_client, sqs_client
+    from wavebench.pipeline.provision import provision
 
     if settings.store != "s3":
         typer.echo("error: --provision needs S3 mode (--queue-url or WAVEBENCH_STORE=s3)", err=True)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from pipeline.errors import InvalidInput, Problem
+from wavebench.core.errors import InvalidInput, Problem
 from wavebench.study.plan import RunSpec
 
 State = Literal["simulated", "submitted", "done", "failed"]

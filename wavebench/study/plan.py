@@ -17,7 +17,7 @@ import json
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
-from sim.scenarios import get_scenario
+from wavebench.core.scenarios import get_scenario
 
 #: Controller names of ``sim.controllers`` that the paper's study sweeps.
 FOLLOWER_STOPPER = "follower-stopper"

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from pipeline.errors import WavebenchError
+from wavebench.core.errors import WavebenchError
 from wavebench.study.executors import Executor
 from wavebench.study.manifest import Entry, Manifest
 from wavebench.study.plan import RunSpec
@@ -87,7 +87,7 @@ def simulate_run(spec: RunSpec, path: str) -> dict[str, Any]:
     Returns:
         ``wall_s`` [s], ``rows``, ``vehicles``, ``cavs`` and ``vehicle_updates``; or ``error``.
     """
-    from sim.run import simulate
+    from wavebench.sim.run import simulate
 
     try:
         info = simulate(spec.scenario_id, spec.controller, spec.penetration, spec.param_dict, seed=spec.seed,

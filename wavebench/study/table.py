@@ -22,7 +22,7 @@ from typing import Any
 import duckdb
 import pandas as pd
 
-from pipeline.service import DEFAULT_DISTRIBUTION
+from wavebench.pipeline.service import DEFAULT_DISTRIBUTION
 from wavebench.study.manifest import Entry
 
 #: Columns of ``table.csv``, in order.
@@ -67,8 +67,8 @@ def build_table(entries: Sequence[Entry], distribution_id: str = DEFAULT_DISTRIB
     Raises:
         ValueError: the runs span several scenarios or have more than one baseline.
     """
-    from pipeline.kpis import leaderboard
-    from pipeline.leaderboard import rows_to_table
+    from wavebench.pipeline.kpis import leaderboard
+    from wavebench.pipeline.leaderboard import rows_to_table
 
     if not entries:
         return pd.DataFrame(columns=list(COLUMNS))

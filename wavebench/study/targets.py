@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from pipeline.errors import WavebenchError
 from wavebench.client import FINAL
+from wavebench.core.errors import WavebenchError
 from wavebench.study.plan import BASELINE_CONTROLLER, ENGINE, RunSpec
 
 
@@ -83,8 +83,8 @@ class PipelineTarget:
     """
 
     def __init__(self, data_dir: Path | None = None) -> None:
-        from pipeline.service import create_pipeline
-        from pipeline.settings import load_settings
+        from wavebench.pipeline.service import create_pipeline
+        from wavebench.pipeline.settings import load_settings
 
         settings = load_settings(data_dir=data_dir)
         settings.data_dir.mkdir(parents=True, exist_ok=True)
@@ -96,7 +96,7 @@ class PipelineTarget:
 
     def submit(self, path: Path, spec: RunSpec, is_baseline: bool) -> tuple[str, bool]:
         """Submit a trajectory; returns ``(run_id, is_baseline)``."""
-        from pipeline.service import RunMetadata
+        from wavebench.pipeline.service import RunMetadata
 
         metadata = RunMetadata(**metadata_fields(spec, is_baseline), submitter="wavebench-study",
                                filename=path.name)
@@ -113,7 +113,7 @@ class PipelineTarget:
 
     def fetch(self, run_id: str) -> Outcome | None:
         """The run's current status and summary, or None when the pipeline has no such run."""
-        from pipeline.errors import NotFound
+        from wavebench.core.errors import NotFound
 
         try:
             record = self.pipeline.get_run(run_id)

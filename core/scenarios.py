@@ -13,6 +13,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from wavebench.core.errors import NotFound
+
 
 @dataclass(frozen=True)
 class Segment:
@@ -178,10 +180,21 @@ SCENARIOS: dict[str, Scenario] = {
 }
 
 
+class UnknownScenario(NotFound):
+    """A scenario id that is not one of :data:`SCENARIOS` (HTTP 404); the message lists the known ids."""
+
+    def __init__(self, scenario_id: str) -> None:
+        super().__init__(f"unknown scenario {scenario_id!r}; known scenarios: {', '.join(sorted(SCENARIOS))}")
+        self.scenario_id = scenario_id
+
+
 def get_scenario(scenario_id: str) -> Scenario:
-    """The scenario with this id; raises KeyError naming the known ids."""
+    """The scenario with this id: the one place that decides whether a scenario is known.
+
+    Raises:
+        UnknownScenario: for any other id.
+    """
     try:
         return SCENARIOS[scenario_id]
-    except KeyError:
-        known = ", ".join(sorted(SCENARIOS))
-        raise KeyError(f"unknown scenario {scenario_id!r}; known scenarios: {known}") from None
+    except (KeyError, TypeError):
+        raise UnknownScenario(scenario_id) from None

@@ -1,0 +1,1 @@
+"""The SQL home (placeholder; replaced by the loader)."""
