@@ -8,7 +8,7 @@ Two cases, each timed in fresh processes so that peak RSS and CPU time are their
   are all derived. Baseline: plain pyarrow streaming CSV -> Parquet (inferred types, default
   writer, no checks, no derivation).
 * **Parquet with every column** (what our simulator writes): by default the CSV case's output,
-  or with ``--sim-duration S`` an I-210 run of ``sim.run.simulate``. Baseline: plain pyarrow
+  or with ``--sim-duration S`` an I-210 run of ``wavebench.sim.run.simulate``. Baseline: plain pyarrow
   Parquet read (batches) + write with the same writer settings as ours, so the ratio is the cost
   of validation alone.
 

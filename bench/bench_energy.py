@@ -4,10 +4,10 @@ Comparisons over the same 5 M synthetic samples (speeds 0-35 m/s, accelerations 
 model ids in runs of 1000 rows per vehicle, seven models):
 
 1. DuckDB: ``sum(wb_fuel_rate_gps(model_id, v, a))`` (and the power, infeasible and all-model
-   functions, native macros generated from ``energy.formula``) against
+   functions, native macros generated from ``wavebench.energy.formula``) against
    ``sum(<a cubic in v and a written in SQL>)`` over the same table, and, for scale, the same
-   fuel rate through a Python Arrow function calling ``energy.models`` (what a Python UDF costs);
-2. Python: ``energy.models.fuel_rate_by_model`` against the same cubic in numpy.
+   fuel rate through a Python Arrow function calling ``wavebench.energy.fuel_models`` (what a Python UDF costs);
+2. Python: ``wavebench.energy.fuel_models.fuel_rate_by_model`` against the same cubic in numpy.
 
 Run: ``.venv/bin/python bench/bench_energy.py [--rows N]``.
 """
@@ -22,7 +22,7 @@ import numpy as np
 import pyarrow as pa
 
 from wavebench.energy.duckdb import register
-from wavebench.energy.models import ENERGY_MODEL_IDS, fuel_rate_by_model
+from wavebench.energy.fuel_models import ENERGY_MODEL_IDS, fuel_rate_by_model
 
 # A cubic of the same shape as the fuel polynomial with made-up weights: the cost of plain SQL
 # arithmetic over the rows, without any function call.

@@ -40,7 +40,7 @@ import pyarrow.parquet as pq
 from wavebench.core.scenarios import get_scenario
 from wavebench.core.trajectory import SCHEMA
 from wavebench.energy.duckdb import register as register_energy
-from wavebench.energy.models import ENERGY_MODEL_IDS
+from wavebench.energy.fuel_models import ENERGY_MODEL_IDS
 from wavebench.pipeline.kpis import KpiParams, compute_kpis
 
 SCENARIO_ID = "i210-5lane-v1"

@@ -23,12 +23,14 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from wavebench.pipeline.records import RunMetadata  # noqa: E402
+from wavebench.pipeline.service import create_pipeline  # noqa: E402
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from wavebench.core.scenarios import get_scenario  # noqa: E402
 from wavebench.pipeline.kpis import compute_kpis  # noqa: E402
 from wavebench.pipeline.readers import convert_to_parquet  # noqa: E402
-from wavebench.pipeline.service import RunMetadata, create_pipeline  # noqa: E402
 from wavebench.pipeline.settings import PipelineSettings  # noqa: E402
 
 

@@ -1,7 +1,7 @@
 """Simulation speed: the numpy engine against the SUMO backend, and batched rings against one ring.
 
 1. ``i210-5lane-v1`` warm-up + horizon (1920 s) on the numpy engine, writing the trajectory to
-   Parquet, and — when ``sim.sumo`` can run here — the same scenario on the SUMO backend in the
+   Parquet, and — when ``wavebench.sim.sumo`` can run here — the same scenario on the SUMO backend in the
    same process; prints vehicle-updates/s of each and the ratio (goal: numpy >= 10x SUMO).
 2. ``ring-22-v1``: one ring stepped by the engine (no output) as the baseline, then ``B`` rings in
    one batch array; prints vehicle-updates/s of each and the ratio (goal: batch > 5 M/s).

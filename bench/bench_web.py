@@ -44,13 +44,15 @@ from pathlib import Path
 
 import httpx
 
+from wavebench.pipeline.records import RunMetadata, new_run_id  # noqa: E402
+from wavebench.pipeline.service import create_pipeline  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "web"))  # the synthetic trajectories of the web tests
 
 from trajectories import road_wave, write  # noqa: E402
 
 from wavebench.energy.distributions import DISTRIBUTIONS  # noqa: E402
-from wavebench.pipeline.service import RunMetadata, create_pipeline, new_run_id  # noqa: E402
 from wavebench.web.settings import WebSettings  # noqa: E402
 
 SCENARIO = "highway-1lane-v1"

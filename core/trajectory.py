@@ -1,7 +1,7 @@
 """The trajectory contract: one row per vehicle per simulation step.
 
 This module is the single definition of what a submitted run looks like. Simulators write it
-(``sim``), readers map other formats onto it (``pipeline.readers``), the SQL in ``sql/`` reads it,
+(``sim``), readers map other formats onto it (``wavebench.pipeline.readers``), the SQL in ``sql/`` reads it,
 and ``docs/trajectory-format.md`` documents it for people writing their own simulator.
 
 Column names follow the predecessor's pipeline (``time_step``, ``lane_id``); its emission-CSV

@@ -32,7 +32,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from wavebench.energy.coefficients import load_coefficient_file
-from wavebench.energy.models import DATA_FILES, ENERGY_MODELS, get_energy_model
+from wavebench.energy.fuel_models import DATA_FILES, ENERGY_MODELS, get_energy_model
 
 #: Vehicle types of the trajectory contract (``vehicle_type`` column).
 VEHICLE_TYPES = ("human", "av", "truck")
@@ -128,6 +128,9 @@ def _build_distributions() -> dict[str, VehicleDistribution]:
                 f"all-{model.vehicle_class}", f"All vehicles: {model.title}", ((model.id, 1.0),), model.id, model.id))
     return {d.id: d for d in distributions}
 
+
+#: The distribution a leaderboard ranks by unless told otherwise: the paper's Table 1 fleet mix.
+DEFAULT_DISTRIBUTION = "fleet-mix-v1"
 
 #: Every registered distribution by id, ``fleet-mix-v1`` first.
 DISTRIBUTIONS: dict[str, VehicleDistribution] = _build_distributions()

@@ -5,7 +5,7 @@ registered here (datasette's ``prepare_connection`` idea). Call ``register(con)`
 connection before running the queries; calling it again is harmless.
 
 The per-sample functions are native DuckDB macros generated at registration time from the
-formulas of ``energy.formula`` (the very functions ``energy.models`` evaluates with numpy) and
+formulas of ``wavebench.energy.formula`` (the very functions ``wavebench.energy.fuel_models`` evaluates with numpy) and
 the registered models' coefficients, read from the package data. A Python function called from
 SQL costs 0.1-0.3 us per row whatever it computes; a macro is DuckDB's own vectorised
 arithmetic (``bench/bench_energy.py`` compares them). Numbers are written with ``repr`` and the
@@ -49,7 +49,7 @@ from wavebench.core.units import METERS_PER_MILE
 from wavebench.energy import formula
 from wavebench.energy.distributions import DISTRIBUTIONS, assign_models
 from wavebench.energy.formula import SQL, SqlExpr, literal, sql_result
-from wavebench.energy.models import ENERGY_MODEL_IDS, ENERGY_MODELS, ENERGY_VERSION, EnergyModel
+from wavebench.energy.fuel_models import ENERGY_MODEL_IDS, ENERGY_MODELS, ENERGY_VERSION, EnergyModel
 
 __all__ = ["ENERGY_VERSION", "FUNCTION_NAMES", "RELATION_NAMES", "macro_statements", "register"]
 
@@ -96,7 +96,7 @@ def _sample_energy() -> str:
 
 
 def macro_statements() -> tuple[str, ...]:
-    """The ``CREATE MACRO`` statements :func:`register` runs, generated from ``energy.formula`` and
+    """The ``CREATE MACRO`` statements :func:`register` runs, generated from ``wavebench.energy.formula`` and
     the coefficients of the registered models."""
     va, v = ("model_id", "v", "a"), ("model_id", "v")
     return (

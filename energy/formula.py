@@ -5,16 +5,16 @@ its inputs and an *ops* namespace that supplies the three operations ordinary Py
 cannot express: ``greatest``, ``least`` and ``pow``.
 
 - With :data:`NUMPY` the inputs are arrays and the parameters floats or per-row arrays: this is
-  what ``energy.models`` evaluates.
+  what ``wavebench.energy.fuel_models`` evaluates.
 - With :data:`SQL` the inputs are :class:`SqlExpr` column references and the parameters one
-  model's floats: the result is a DuckDB expression, which ``energy.duckdb`` wraps in a macro.
+  model's floats: the result is a DuckDB expression, which ``wavebench.energy.duckdb`` wraps in a macro.
 
 Both run the same operations in the same order, so the SQL path and the Python path agree to
 the last bit on finite inputs (IEEE doubles on both sides; numbers are rendered with ``repr``,
 which round-trips exactly). The only difference: the SQL builder drops terms whose coefficient
 is exactly 0 (``x + 0 * y`` is ``x`` for finite ``y``), which the fitted models have plenty of.
 
-The formulas are those of Lee et al. 2021 (DICPS), section 3; see ``energy.coefficients`` for
+The formulas are those of Lee et al. 2021 (DICPS), section 3; see ``wavebench.energy.coefficients`` for
 the meaning and units of each parameter.
 """
 
@@ -175,7 +175,7 @@ def _case(condition: Any, then: Any, otherwise: Any) -> SqlExpr:
 
 #: SQL operations: DuckDB's ``greatest``, ``least``, ``pow`` and a lazy ``CASE`` as ``where``.
 #: ``greatest`` and ``least`` skip a null argument, so callers guard null inputs before the
-#: formula (``energy.duckdb`` does).
+#: formula (``wavebench.energy.duckdb`` does).
 SQL = SimpleNamespace(greatest=_function("greatest", max), least=_function("least", min),
                       pow=_function("pow", math.pow), where=_case)
 

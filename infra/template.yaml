@@ -2,7 +2,7 @@ AWSTemplateFormatVersion: "2010-09-09"
 Transform: AWS::Serverless-2016-10-31
 Description: >-
   wavebench run-processing pipeline: uploads to the bucket's raw/ prefix notify an SQS queue, a
-  Lambda function (wavebench.pipeline.handlers.handler) fed by the queue validates, converts and scores each
+  Lambda function (wavebench.pipeline.aws_lambda.handler) fed by the queue validates, converts and scores each
   run, and Glue tables over the results let Athena query across all runs. Deploy steps: docs/aws.md.
 
 Parameters:
@@ -139,9 +139,9 @@ Resources:
     DependsOn: ProcessRunLogGroup
     Properties:
       FunctionName: {"Fn::Sub": "${AWS::StackName}-process-run"}
-      Description: Validate, convert and score one uploaded run (wavebench.pipeline.handlers.handler).
+      Description: Validate, convert and score one uploaded run (wavebench.pipeline.aws_lambda.handler).
       CodeUri: ..
-      Handler: wavebench.pipeline.handlers.handler
+      Handler: wavebench.pipeline.aws_lambda.handler
       Role: {"Fn::GetAtt": [ProcessRunRole, Arn]}
       MemorySize: 3008
       Timeout: 900

@@ -2,7 +2,7 @@
 
 A SQLite file in the data directory, shared by the web app and workers on one machine. It is a
 cache: the store's status, metadata and result objects are the truth, and :meth:`Catalog.clear`
-followed by :func:`pipeline.runstate.RunStates.rebuild` recreates it.
+followed by :func:`wavebench.pipeline.runstate.RunStates.rebuild` recreates it.
 """
 
 from __future__ import annotations
@@ -12,7 +12,10 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from wavebench.pipeline.queue import connect_sqlite
+from wavebench.pipeline.records import RunMetadata, RunRecord
 from wavebench.pipeline.sqlfile import statements
 
 
@@ -40,7 +43,7 @@ class Catalog:
 
     def upsert(self, doc: dict, metadata: dict, summary: dict | None, kpi_rows: list[dict] | None,
                etag: str | None) -> None:
-        """Record a run's state (a status document, see :mod:`pipeline.runstate`).
+        """Record a run's state (a status document, see :mod:`wavebench.pipeline.runstate`).
 
         ``kpi_rows`` replaces the run's KPI rows when given (None leaves them as they are).
         """
@@ -68,9 +71,8 @@ class Catalog:
                 raise
 
     def _record(self, row) -> Any:
-        from pydantic import ValidationError
 
-        from wavebench.pipeline.service import RunMetadata, RunRecord
+
 
         ev, qv = row["energy_version"], row["query_version"]
         raw = json.loads(row["metadata"])
@@ -88,7 +90,7 @@ class Catalog:
         )
 
     def get(self, run_id: str):
-        """The :class:`pipeline.service.RunRecord` of a run, or None."""
+        """The :class:`wavebench.pipeline.service.RunRecord` of a run, or None."""
         rows = self._exec("get_run", {"run_id": run_id})
         return self._record(rows[0]) if rows else None
 

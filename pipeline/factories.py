@@ -9,15 +9,19 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
+from wavebench.energy.fuel_models import ENERGY_VERSION
 from wavebench.pipeline.catalog import Catalog
-from wavebench.pipeline.handlers import Deps
+from wavebench.pipeline.deps import Deps
+from wavebench.pipeline.kpis import QUERY_VERSION, compute_kpis
 from wavebench.pipeline.queue import LocalQueue, SqsQueue
+from wavebench.pipeline.readers import convert_to_parquet
 from wavebench.pipeline.runstate import RunStates
-from wavebench.pipeline.settings import PipelineSettings, load_settings
+from wavebench.pipeline.settings import PipelineSettings
 from wavebench.pipeline.store import LocalStore, S3Store
 
 
 def _client(service: str, settings: PipelineSettings):
+    # boto3 takes ~0.3 s to import and only S3/SQS deployments need it.
     import boto3
     from botocore.config import Config
 
@@ -39,9 +43,6 @@ def sqs_client(settings: PipelineSettings):
 
 def versions() -> tuple[str, str]:
     """The current ``(energy_version, query_version)``."""
-    from wavebench.energy.models import ENERGY_VERSION
-    from wavebench.pipeline.kpis import QUERY_VERSION
-
     return ENERGY_VERSION, QUERY_VERSION
 
 
@@ -55,9 +56,6 @@ def fifo_hold(path: Path) -> Callable[[str], None]:
 
 def build_parts(settings: PipelineSettings):
     """``(store, queue, catalog, deps)`` for the settings' mode."""
-    from wavebench.pipeline.kpis import compute_kpis
-    from wavebench.pipeline.readers import convert_to_parquet
-
     data_dir = Path(settings.data_dir)
     data_dir.mkdir(parents=True, exist_ok=True)
     energy_version, query_version = versions()
@@ -83,13 +81,3 @@ def build_deps(settings: PipelineSettings) -> Deps:
     if not queue.remote:
         queue.close()
     return deps
-
-
-def build_from_env() -> Deps:
-    """Handler dependencies from ``WAVEBENCH_*`` variables (Lambda: data_dir defaults to /tmp)."""
-    import os
-
-    overrides = {}
-    if "AWS_LAMBDA_FUNCTION_NAME" in os.environ and "WAVEBENCH_DATA_DIR" not in os.environ:
-        overrides["data_dir"] = "/tmp/wavebench"  # the only writable place on Lambda
-    return build_deps(load_settings(**overrides))

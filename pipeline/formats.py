@@ -5,7 +5,7 @@ Detection has two stages. The file name's extension, when it is one we know, tel
 XML); otherwise the first bytes do (``PAR1`` → Parquet, ``<`` → XML, anything else → CSV;
 gzip compression is recognised by its magic bytes either way). The content then tells the
 dialect: a CSV header or Parquet schema with ``timestep_time``/``vehicle_id`` is SUMO FCD
-output, anything else is our own contract (``pipeline.schema``, aliases accepted); an XML file
+output, anything else is our own contract (``wavebench.core.trajectory``, aliases accepted); an XML file
 must have SUMO's ``<fcd-export>`` root.
 """
 

@@ -1,9 +1,10 @@
 """The Lambda-style handler: one ObjectCreated event in, a processed (or rejected) run out.
 
-``handler(event, context, deps=None)`` has AWS Lambda's signature and takes the events AWS
-delivers: S3 notifications, and SQS messages whose body is an S3 notification (S3 → SQS → Lambda),
-including the ``s3:TestEvent`` S3 sends when a notification is configured. The same function runs
-in-process (embedded default), in ``wavebench worker`` and as the Lambda of ``infra/template.yaml``.
+``handler(event, context, deps)`` is AWS Lambda's signature plus the parts it works with, and
+takes the events AWS delivers: S3 notifications, and SQS messages whose body is an S3
+notification (S3 → SQS → Lambda), including the ``s3:TestEvent`` S3 sends when a notification is
+configured. The same function runs in-process (embedded default), in ``wavebench worker`` and,
+through :mod:`wavebench.pipeline.aws_lambda`, as the Lambda of ``infra/template.yaml``.
 
 It is idempotent: results are keyed by run and versions, and a run already done with the current
 versions (or rejected) is left alone, so a redelivered event changes nothing.
@@ -14,54 +15,31 @@ from __future__ import annotations
 import json
 import logging
 import tempfile
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import duckdb
+from pydantic import ValidationError
 
 from wavebench.core.errors import NotFound, Problem, TrajectoryError
 from wavebench.core.scenarios import UnknownScenario, get_scenario
 from wavebench.pipeline import events, keys
+from wavebench.pipeline.deps import Deps
 from wavebench.pipeline.leaderboard import rows_to_table
+from wavebench.pipeline.records import RunMetadata
 from wavebench.pipeline.trajectories import write_trajectory_energy
 
 log = logging.getLogger(__name__)
 
 
-@dataclass
-class Deps:
-    """What the handler works with; built by :func:`pipeline.factories.build_deps`.
-
-    Attributes:
-        store: the object store holding raw objects and results.
-        states: run state (status objects + catalog).
-        convert: ``convert_to_parquet(src, dst, *, source_id, run_id, fmt)`` of ``pipeline.readers``.
-        compute: ``compute_kpis(parquet_path, scenario, *, con)`` of ``pipeline.kpis``.
-        energy_version: the current energy-model version.
-        query_version: the current KPI query version.
-        hold: called with the run id right after a run is claimed (test hook to stop a worker
-            mid-run), or None.
-    """
-
-    store: Any
-    states: Any
-    convert: Callable[..., Any]
-    compute: Callable[..., Any]
-    energy_version: str
-    query_version: str
-    hold: Callable[[str], None] | None = None
-    settings: Any = field(default=None, repr=False)
-
-
-def handler(event: dict, context: Any = None, deps: Deps | None = None) -> dict:
+def handler(event: dict, context: Any, deps: Deps) -> dict:
     """Process the runs named by an S3 or SQS-wrapped S3 event.
 
     Args:
         event: the Lambda event.
         context: the Lambda context (unused).
-        deps: parts to work with; built from ``WAVEBENCH_*`` settings when None (as on Lambda).
+        deps: the parts to work with (on Lambda, :func:`wavebench.pipeline.aws_lambda.handler`
+            builds them from the ``WAVEBENCH_*`` environment).
 
     Returns:
         For SQS events, the partial batch response ``{"batchItemFailures": [{"itemIdentifier":
@@ -70,10 +48,6 @@ def handler(event: dict, context: Any = None, deps: Deps | None = None) -> dict:
     Raises:
         Exception: for a direct S3 event whose processing failed on our side (so it is retried).
     """
-    if deps is None:
-        from wavebench.pipeline.factories import build_from_env
-
-        deps = build_from_env()
     records = events.sqs_records(event)
     if records is not None:
         failures = []
@@ -165,9 +139,6 @@ def _other_is_later(trigger: str, metadata_obj, trajectory) -> bool:
 
 def _read_metadata(deps: Deps, layout: keys.RunKeys, scenario_id: str):
     """The run's metadata (raw dict, validated model or None, problems)."""
-    from pydantic import ValidationError
-
-    from wavebench.pipeline.service import RunMetadata
 
     try:
         raw = json.loads(deps.store.get_bytes(layout.metadata))

@@ -30,7 +30,7 @@ TRAJECTORY_STEM = "trajectory"
 #: KPI summary as JSON, and the per-sample trajectory with energy columns.
 RUN_KPIS = "run_kpis"
 SUMMARY = "summary"
-#: The converted trajectory with its energy columns (``pipeline.trajectories``).
+#: The converted trajectory with its energy columns (``wavebench.pipeline.trajectories``).
 TRAJECTORIES = "trajectories"
 
 _SAFE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
@@ -39,13 +39,13 @@ _STATUS_KEY = re.compile(r"^status/run=(?P<run>[^/]+)\.json$")
 _BASELINE_KEY = re.compile(r"^baselines/scenario=(?P<scenario>[^/]+)\.json$")
 
 
-def is_table_name(name: str) -> bool:
+def is_key_segment(name: str) -> bool:
     """Whether ``name`` can be a result table (and so a key segment): letters, digits, ``_ . -``."""
     return bool(_SAFE.match(name)) and ".." not in name
 
 
 def _check(kind: str, value: str) -> str:
-    if not is_table_name(value):
+    if not is_key_segment(value):
         raise ValueError(f"{kind} {value!r} cannot be part of an object key (use letters, digits, '_', '.', '-')")
     return value
 
@@ -100,7 +100,7 @@ def baseline_key(scenario_id: str) -> str:
 def parse_raw_key(key: str) -> tuple[str, str, str] | None:
     """``(scenario_id, run_id, file name)`` of a raw object's key, or None for any other key."""
     m = _RAW_KEY.match(key)
-    if not m or not (is_table_name(m["scenario"]) and is_table_name(m["run"])):
+    if not m or not (is_key_segment(m["scenario"]) and is_key_segment(m["run"])):
         return None
     return m["scenario"], m["run"], m["name"]
 

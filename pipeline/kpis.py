@@ -3,7 +3,7 @@
 The queries are layered (``staging`` -> ``kpi`` -> ``leaderboard``), one relation per file, in
 the explicit order :data:`RUN_ORDER`. Every value they need (warm-up, measured domain, bin
 widths, braking decelerations, FollowerStopper thresholds) is a field of :class:`KpiParams`,
-bound as a parameter; the energy models are reached through the functions ``energy.duckdb``
+bound as a parameter; the energy models are reached through the functions ``wavebench.energy.duckdb``
 registers, so no coefficient or unit constant lives in SQL. See ``docs/kpis.md`` for every KPI.
 
 Typical use::
@@ -29,6 +29,8 @@ from wavebench.core.errors import InvalidInput, Problem, TrajectoryError
 from wavebench.core.scenarios import Scenario
 from wavebench.core.trajectory import SCHEMA
 from wavebench.core.units import METERS_PER_MILE
+from wavebench.energy.duckdb import register as register_energy
+from wavebench.energy.fuel_models import ENERGY_VERSION
 from wavebench.pipeline import sqlrun
 from wavebench.pipeline.sqlrun import Step
 from wavebench.sim.controllers.follower_stopper import FollowerStopperParams
@@ -165,7 +167,7 @@ class KpiResult:
         summary: JSON-friendly headline figures (see :func:`compute_kpis`).
         tables: relation name -> pyarrow table, for every relation of :data:`RESULT_TABLES`.
         query_version: :data:`QUERY_VERSION` of the queries that computed it.
-        energy_version: version of the energy models (``energy.models.ENERGY_VERSION``).
+        energy_version: version of the energy models (``wavebench.energy.fuel_models.ENERGY_VERSION``).
         timings_s: relation name -> wall time [s] its step took, in run order (a view's readers
             pay for it; ``bench/bench_kpis.py`` prints them).
     """
@@ -183,8 +185,8 @@ def compute_kpis(parquet_path: Path, scenario: Scenario | None = None, *,
     """Compute every KPI of one trajectory file.
 
     Args:
-        parquet_path: a Parquet file in ``pipeline.schema.SCHEMA`` (convert other formats first with
-            ``pipeline.readers.convert_to_parquet``).
+        parquet_path: a Parquet file in ``wavebench.core.trajectory.SCHEMA`` (convert other formats first with
+            ``wavebench.pipeline.readers.convert_to_parquet``).
         scenario: the scenario the run belongs to; it defines warm-up, horizon and domain.
         con: DuckDB connection to work on (its temporary relations are replaced); a private
             in-memory one when omitted.
@@ -203,8 +205,6 @@ def compute_kpis(parquet_path: Path, scenario: Scenario | None = None, *,
     Raises:
         TrajectoryError: the file is not Parquet or lacks a column of the schema.
     """
-    from wavebench.energy.duckdb import register as register_energy
-    from wavebench.energy.models import ENERGY_VERSION
 
     path = Path(parquet_path)
     _check_columns(path)

@@ -1,9 +1,11 @@
-"""Leaderboard rows from the catalog's KPI rows, ranked by the leaderboard query of ``pipeline.kpis``."""
+"""Leaderboard rows from the catalog's KPI rows, ranked by the leaderboard query of ``wavebench.pipeline.kpis``."""
 
 from __future__ import annotations
 
 import duckdb
 import pyarrow as pa
+
+from wavebench.pipeline.kpis import leaderboard
 
 #: Columns every ``run_kpis`` table has, with their types: the leaderboard query needs them even
 #: when a KPI could not be computed (throughput on a ring), and the ``run_kpis`` Glue table of
@@ -51,7 +53,6 @@ def run_kpis_table(catalog, scenario_id: str, distribution_id: str) -> pa.Table:
 
 def leaderboard_rows(catalog, scenario_id: str, distribution_id: str) -> list[dict]:
     """Ranked leaderboard rows as dicts, each with ``stale`` from the catalog."""
-    from wavebench.pipeline.kpis import leaderboard
 
     table = run_kpis_table(catalog, scenario_id, distribution_id)
     stale = dict(zip(table.column("run_id").to_pylist(), table.column("stale").to_pylist(), strict=True)) \

@@ -10,7 +10,7 @@ sample's leader (SUMO with ``--fcd-output.max-leader-distance``, which follows t
 edges) is taken at its word instead: :func:`leader_rows` finds each leader's own row and
 :func:`followers_of` turns the relation round.
 
-All vehicles of a time step must be in one call; ``pipeline.readers`` hands over whole steps.
+All vehicles of a time step must be in one call; ``wavebench.pipeline.readers`` hands over whole steps.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ DEFAULT_VEHICLE_LENGTH_M = 5.0
 
 
 @dataclass
-class Neighbours:
+class SampleNeighbours:
     """Per row, in the input's order.
 
     Attributes:
@@ -64,7 +64,7 @@ def _by_queue_then_position(queue: np.ndarray, position: np.ndarray) -> np.ndarr
 
 def derive_neighbours(tick: np.ndarray, edge: pa.Array, lane: np.ndarray, position: np.ndarray,
                       speed: np.ndarray, ids: pa.Array,
-                      vehicle_length: float = DEFAULT_VEHICLE_LENGTH_M) -> Neighbours:
+                      vehicle_length: float = DEFAULT_VEHICLE_LENGTH_M) -> SampleNeighbours:
     """Leader and follower of every row from positions in the same (time, edge, lane).
 
     Args:
@@ -101,7 +101,7 @@ def derive_neighbours(tick: np.ndarray, edge: pa.Array, lane: np.ndarray, positi
     rel = np.where(has, speed[li] - speed, np.nan)
     leader_id = ids.take(pa.array(lead, mask=~has))
     follower_id = ids.take(pa.array(follow, mask=follow < 0))
-    return Neighbours(leader_id, follower_id, headway, rel)
+    return SampleNeighbours(leader_id, follower_id, headway, rel)
 
 
 def leader_rows(tick: np.ndarray, ids: pa.Array, leader_ids: pa.Array) -> np.ndarray:

@@ -7,6 +7,7 @@ deleted moves to the dead-letter table (SQS: the RedrivePolicy does this on AWS'
 
 from __future__ import annotations
 
+import json
 import sqlite3
 import threading
 import time
@@ -134,7 +135,7 @@ class LocalQueue:
 
 
 class SqsQueue:
-    """An SQS queue through a boto3 client (:func:`pipeline.factories.sqs_client`)."""
+    """An SQS queue through a boto3 client (:func:`wavebench.pipeline.factories.sqs_client`)."""
 
     remote = True
 
@@ -170,7 +171,6 @@ class SqsQueue:
                                               VisibilityTimeout=int(visibility_s))
 
     def _dlq_url(self) -> str | None:
-        import json
 
         attrs = self.client.get_queue_attributes(QueueUrl=self.url, AttributeNames=["RedrivePolicy"])
         policy = attrs.get("Attributes", {}).get("RedrivePolicy")

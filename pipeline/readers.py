@@ -1,17 +1,17 @@
-"""Read any accepted trajectory file into the contract (``pipeline.schema.SCHEMA``), streaming.
+"""Read any accepted trajectory file into the contract (``wavebench.core.trajectory.SCHEMA``), streaming.
 
 Two entry points:
 
 * ``iter_trajectory(src)`` yields record batches in ``SCHEMA``;
 * ``convert_to_parquet(src, dst)`` writes them to a Parquet file, all or nothing.
 
-Accepted formats (``pipeline.formats``): CSV and gzip-compressed CSV in our columns (the
+Accepted formats (``wavebench.pipeline.formats``): CSV and gzip-compressed CSV in our columns (the
 predecessor's emission CSV as it is), Parquet in our columns, and SUMO FCD output as XML, CSV
 or Parquet. What a format lacks is derived (see ``docs/trajectory-format.md``): acceleration
-and odometer per vehicle (``pipeline.vehicle_state``), leader, follower, gap and relative speed
-per time step (``pipeline.neighbours``), edge and lane from SUMO's lane id, the type from the id.
+and odometer per vehicle (``wavebench.pipeline.vehicle_state``), leader, follower, gap and relative speed
+per time step (``wavebench.pipeline.neighbours``), edge and lane from SUMO's lane id, the type from the id.
 
-The file flows through in chunks: each is converted and validated (``pipeline.validate``),
+The file flows through in chunks: each is converted and validated (``wavebench.pipeline.validate``),
 per-vehicle quantities are continued from the vehicle's last sample in earlier chunks, and, when
 neighbours are derived, the rows of the last time stamp of a chunk wait for the next one, so
 that they are always derived from a complete time step. Columns the file has pass through as
@@ -70,7 +70,7 @@ class ConversionReport:
     Attributes:
         src: the input file.
         dst: the Parquet file written (None for ``iter_trajectory``).
-        format: one of ``pipeline.formats.FORMATS``.
+        format: one of ``wavebench.pipeline.formats.FORMATS``.
         compression: ``"gzip"`` or None.
         rows: rows written (SUMO's empty time steps are not rows).
         vehicles: distinct vehicle ids.
@@ -151,7 +151,7 @@ class Conversion:
 
     Args:
         src: the trajectory file.
-        fmt: force a format (``pipeline.formats.FORMATS``) instead of detecting it.
+        fmt: force a format (``wavebench.pipeline.formats.FORMATS``) instead of detecting it.
         source_id: written into every row's ``source_id`` (replacing the file's), if given.
         run_id: written into every row's ``run_id`` (replacing the file's), if given.
         vehicle_length: [m] length of every vehicle, for gaps derived from positions.
@@ -174,7 +174,7 @@ class Conversion:
         self.step: float | None = None
         self._first_tick: int | None = None
         self._last_tick: int | None = None
-        #: Neighbours are derived from whole time steps: a chunk's last one waits for the next.
+        #: SampleNeighbours are derived from whole time steps: a chunk's last one waits for the next.
         self.whole_steps = any(c not in self.present for c in NEIGHBOUR_COLUMNS)
         read = self.present - {SUMO_LANE}
         if SUMO_LANE in self.present:
@@ -372,7 +372,7 @@ def iter_trajectory(src: Path, fmt: str | None = None, *, source_id: str | None 
 
     Args:
         src: CSV, gzip CSV, Parquet or SUMO FCD (XML, CSV, Parquet) file.
-        fmt: force one of ``pipeline.formats.FORMATS``; detected when None.
+        fmt: force one of ``wavebench.pipeline.formats.FORMATS``; detected when None.
         source_id: set every row's ``source_id``.
         run_id: set every row's ``run_id``.
         vehicle_length: [m] used for gaps derived from positions.
@@ -398,7 +398,7 @@ def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, ru
         dst: the Parquet file to write.
         source_id: set every row's ``source_id``.
         run_id: set every row's ``run_id``.
-        fmt: force one of ``pipeline.formats.FORMATS``; detected when None.
+        fmt: force one of ``wavebench.pipeline.formats.FORMATS``; detected when None.
         vehicle_length: [m] used for gaps derived from positions.
 
     Returns:

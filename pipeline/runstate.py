@@ -141,7 +141,7 @@ class RunStates:
 
     def sync_run(self, run_id: str) -> None:
         """Refresh one run from the store (remote stores)."""
-        if not self.store.remote or not keys.is_table_name(run_id):
+        if not self.store.remote or not keys.is_key_segment(run_id):
             return
         head = self.store.head(keys.status_key(run_id))
         if head is not None and self.catalog.etags().get(run_id) != head.etag:

@@ -11,149 +11,26 @@ and why ``reprocess`` needs no re-upload.
 
 from __future__ import annotations
 
-import math
 import tempfile
 import threading
 import time
-import uuid
-from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, BinaryIO, Literal
+from typing import BinaryIO
 
 import pyarrow as pa
-from pydantic import BaseModel, Field, field_validator
 
 from wavebench.core.errors import InvalidInput, NotFound, PayloadTooLarge
-from wavebench.core.scenarios import SCENARIOS, UnknownScenario, get_scenario
+from wavebench.core.scenarios import SCENARIOS
+from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
 from wavebench.pipeline import keys
+from wavebench.pipeline.factories import build_parts
+from wavebench.pipeline.leaderboard import leaderboard_rows
+from wavebench.pipeline.records import RunMetadata, RunRecord, new_run_id
+from wavebench.pipeline.reprocess import reprocess_runs
 from wavebench.pipeline.settings import PipelineSettings
-
-RunStatus = Literal["queued", "processing", "done", "rejected", "failed"]
-
-#: Distribution the leaderboard ranks on unless told otherwise (the paper's Table 1 fleet mix).
-DEFAULT_DISTRIBUTION = "fleet-mix-v1"
+from wavebench.pipeline.worker import Worker
 
 _CHUNK = 1 << 20  # [bytes] copy buffer for streamed uploads
-
-
-class RunMetadata(BaseModel):
-    """What a submitter tells us about a run; stored next to the raw trajectory as metadata.json.
-
-    Attributes:
-        scenario_id: one of :data:`sim.scenarios.SCENARIOS`.
-        controller: strategy name, e.g. ``"idm"`` (no control) or ``"follower-stopper"``.
-        params: controller parameters, e.g. ``{"v_des": 5.0}`` [SI units].
-        penetration: share of automated vehicles, 0..1.
-        engine: simulator that produced the run (``"numpy"``, ``"sumo"``, ...).
-        engine_version: its version string.
-        seed: random seed of the run, when there was one.
-        submitter: who submitted it.
-        is_baseline: whether this is the scenario's uncontrolled baseline.
-        submitted_at: UTC time of submission.
-        filename: the uploaded file's name (its extension tells the format when ``format`` is None).
-        format: explicit input format (``"csv"``, ``"parquet"``, ``"fcd-xml"``, ...) or None to detect.
-        notes: free text.
-    """
-
-    scenario_id: str
-    controller: str = Field(min_length=1, max_length=100)
-    params: dict[str, float | str] = Field(default_factory=dict)
-    penetration: float = Field(default=0.0, ge=0.0, le=1.0)
-    engine: str = "unknown"
-    engine_version: str = ""
-    seed: int | None = None
-    submitter: str = "anonymous"
-    is_baseline: bool = False
-    submitted_at: datetime = Field(default_factory=lambda: datetime.now(UTC))
-    filename: str = "trajectory.csv"
-    format: str | None = None
-    notes: str = ""
-
-    @field_validator("scenario_id")
-    @classmethod
-    def _known_scenario(cls, value: str) -> str:
-        try:
-            return get_scenario(value).id
-        except UnknownScenario as exc:
-            raise ValueError(exc.message) from None
-
-    @field_validator("submitted_at")
-    @classmethod
-    def _utc(cls, value: datetime) -> datetime:
-        return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
-
-    @field_validator("filename")
-    @classmethod
-    def _plain_name(cls, value: str) -> str:
-        name = Path(value.replace("\\", "/")).name
-        if not name or name in (".", ".."):
-            raise ValueError(f"filename {value!r} has no file name")
-        return name
-
-    @classmethod
-    def lenient(cls, raw: dict, scenario_id: str) -> RunMetadata:
-        """The valid part of metadata that failed validation (for showing a rejected run).
-
-        Fields that do not validate on their own fall back to their defaults; the scenario is
-        the one of the run's key.
-        """
-        from pydantic import ValidationError
-
-        good: dict[str, Any] = {"scenario_id": scenario_id, "controller": "unknown"}
-        for name in cls.model_fields:
-            if name in raw and name != "scenario_id":
-                try:
-                    cls.model_validate(good | {name: raw[name]})
-                except ValidationError:
-                    continue
-                good[name] = raw[name]
-        return cls.model_validate(good)
-
-    @field_validator("params")
-    @classmethod
-    def _finite(cls, value: dict[str, float | str]) -> dict[str, float | str]:
-        for name, v in value.items():
-            if isinstance(v, float) and not math.isfinite(v):
-                raise ValueError(f"params[{name!r}] must be finite, got {v}")
-        return value
-
-
-class RunRecord(BaseModel):
-    """A run as the catalog knows it.
-
-    Attributes:
-        run_id: id given at submission.
-        metadata: what the submitter said.
-        status: ``queued`` → ``processing`` → ``done`` | ``rejected`` (bad input, with reasons) |
-            ``failed`` (an error on our side; retried, then dead-lettered).
-        reasons: problems as dicts ``{message, file, row, column}``.
-        summary: the KPI summary (``pipeline.kpis.KpiResult.summary``) once done.
-        energy_version: energy-model version the results were made with.
-        query_version: KPI query version the results were made with.
-        stale: results exist but were made with older versions than the current ones.
-        created_at: UTC time the run was recorded.
-        updated_at: UTC time of the last status change.
-        attempts: how many times processing started.
-        is_baseline: whether it is the scenario's current baseline.
-    """
-
-    run_id: str
-    metadata: RunMetadata
-    status: RunStatus
-    reasons: list[dict[str, Any]] = Field(default_factory=list)
-    summary: dict[str, Any] | None = None
-    energy_version: str | None = None
-    query_version: str | None = None
-    stale: bool = False
-    created_at: datetime
-    updated_at: datetime
-    attempts: int = 0
-    is_baseline: bool = False
-
-
-def new_run_id() -> str:
-    """A fresh run id: sortable by time, safe in S3 keys and URLs (``r20261212T003000-1a2b3c4d``)."""
-    return f"r{datetime.now(UTC):%Y%m%dT%H%M%S}-{uuid.uuid4().hex[:8]}"
 
 
 class Pipeline:
@@ -217,7 +94,7 @@ class Pipeline:
     # --- reads ------------------------------------------------------------------------------
 
     def get_run(self, run_id: str) -> RunRecord:
-        """The run with this id; raises :class:`pipeline.errors.NotFound`."""
+        """The run with this id; raises :class:`wavebench.core.errors.NotFound`."""
         self.deps.states.sync_run(run_id)
         record = self.catalog.get(run_id)
         if record is None:
@@ -231,11 +108,10 @@ class Pipeline:
         return self.catalog.list(scenario_id=scenario_id, status=status, limit=limit)
 
     def leaderboard(self, scenario_id: str, distribution_id: str = DEFAULT_DISTRIBUTION) -> list[dict]:
-        """Ranked rows of done runs of a scenario (``pipeline.kpis.leaderboard``), as dicts.
+        """Ranked rows of done runs of a scenario (``wavebench.pipeline.kpis.leaderboard``), as dicts.
 
         Each row also carries ``stale`` (results made with older energy/query versions).
         """
-        from wavebench.pipeline.leaderboard import leaderboard_rows
 
         self.deps.states.sync_all()
         return leaderboard_rows(self.catalog, scenario_id, distribution_id)
@@ -257,7 +133,7 @@ class Pipeline:
             raise NotFound(f"run {run_id!r} has no results (status {record.status})")
         layout = keys.RunKeys(record.metadata.scenario_id, run_id)
         key = layout.result(name, record.energy_version, record.query_version)
-        if not keys.is_table_name(name) or not self.store.exists(key):
+        if not keys.is_key_segment(name) or not self.store.exists(key):
             raise NotFound(f"run {run_id!r} has no table {name!r}")
         return self.store.read_parquet(key)
 
@@ -304,7 +180,6 @@ class Pipeline:
         ``run_id`` recomputes that run whatever its versions; ``all=True`` recomputes every run
         whose results are stale (older energy or query version), failed, or missing.
         """
-        from wavebench.pipeline.reprocess import reprocess_runs
 
         if (run_id is None) == (not all):
             raise InvalidInput("give either a run id or all=True")
@@ -317,7 +192,6 @@ class Pipeline:
 
     def start_consumer(self) -> None:
         """Start a background thread that consumes the queue with the handler (idempotent)."""
-        from wavebench.pipeline.worker import Worker
 
         with self._consumer_lock:
             if self._consumer is None:
@@ -337,7 +211,6 @@ class Pipeline:
         Returns:
             Number of messages handled (processed or ignored and deleted).
         """
-        from wavebench.pipeline.worker import Worker
 
         return Worker(self.queue, self.deps, self.settings).drain(timeout_s)
 
@@ -370,7 +243,7 @@ class Pipeline:
         self.store.delete_prefix(layout.raw_prefix)
         for table_prefix in self.store.list_prefixes(keys.RESULTS):
             table = table_prefix[len(keys.RESULTS):].rstrip("/")
-            if keys.is_table_name(table):
+            if keys.is_key_segment(table):
                 self.store.delete_prefix(layout.result_prefix(table))
         self.store.delete(keys.status_key(run_id))
         self.deps.states.forget(run_id, layout.scenario_id)
@@ -382,7 +255,6 @@ def create_pipeline(settings: PipelineSettings | None = None) -> Pipeline:
     Args:
         settings: validated settings; read from ``WAVEBENCH_*`` environment variables when None.
     """
-    from wavebench.pipeline.factories import build_parts
 
     settings = settings or PipelineSettings()
     store, queue, catalog, deps = build_parts(settings)

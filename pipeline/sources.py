@@ -4,7 +4,7 @@ Every reader streams: CSV through pyarrow's incremental reader, Parquet by recor
 ``iterparse`` with each element cleared once read, so memory depends on the chunk size, not on
 the file. CSV numbers are parsed as float64 directly; a block in which one does not parse is
 read again as text, and XML values always stay text, so that validation can name the exact row
-and column of a value that is not a number (``pipeline.validate``).
+and column of a value that is not a number (``wavebench.pipeline.validate``).
 """
 
 from __future__ import annotations

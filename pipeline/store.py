@@ -16,6 +16,7 @@ import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -35,6 +36,26 @@ class ObjectInfo:
     size: int
     etag: str | None = None
     modified: float | None = None
+
+
+class ObjectStore(Protocol):
+    """What the pipeline needs of a bucket: :class:`LocalStore` and :class:`S3Store` both provide it."""
+
+    bucket: str
+    remote: bool
+
+    def put_bytes(self, key: str, data: bytes) -> ObjectInfo: ...
+    def put_file(self, key: str, path: Path) -> ObjectInfo: ...
+    def get_bytes(self, key: str) -> bytes: ...
+    def download(self, key: str, dest: Path) -> None: ...
+    def head(self, key: str) -> ObjectInfo | None: ...
+    def exists(self, key: str) -> bool: ...
+    def list(self, prefix: str) -> Iterator[ObjectInfo]: ...
+    def list_prefixes(self, prefix: str) -> list[str]: ...
+    def delete(self, key: str) -> None: ...
+    def delete_prefix(self, prefix: str) -> int: ...
+    def read_parquet(self, key: str) -> pa.Table: ...
+    def write_parquet(self, key: str, table: pa.Table) -> ObjectInfo: ...
 
 
 class LocalStore:
@@ -194,9 +215,9 @@ class _HashingWriter(io.RawIOBase):
 
 
 class S3Store:
-    """A bucket on an S3 endpoint, through a boto3 client made by :func:`pipeline.factories.s3_client`.
+    """A bucket on an S3 endpoint, through a boto3 client made by :func:`wavebench.pipeline.factories.s3_client`.
 
-    Notifications are the bucket's own (configured by :mod:`pipeline.provision` or the SAM
+    Notifications are the bucket's own (configured by :mod:`wavebench.pipeline.provision` or the SAM
     template); this class never emits events.
     """
 

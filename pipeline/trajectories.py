@@ -19,7 +19,7 @@ from wavebench.pipeline.sqlfile import statements
 #: Distribution whose vehicle-to-model assignment the energy columns use (the paper's fleet mix).
 DISTRIBUTION = "fleet-mix-v1"
 
-#: Columns appended to ``pipeline.schema.SCHEMA``.
+#: Columns appended to ``wavebench.core.trajectory.SCHEMA``.
 ENERGY_FIELDS: tuple[pa.Field, ...] = (
     pa.field("distribution_id", pa.string()),
     pa.field("model_id", pa.string()),

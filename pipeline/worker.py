@@ -25,10 +25,10 @@ MAX_CONSECUTIVE_ERRORS = 5
 
 
 class Worker:
-    """Consumes a queue with :func:`pipeline.handlers.handler`.
+    """Consumes a queue with :func:`wavebench.pipeline.handlers.handler`.
 
     Args:
-        queue: a :class:`pipeline.queue.LocalQueue` or :class:`pipeline.queue.SqsQueue`.
+        queue: a :class:`wavebench.pipeline.queue.LocalQueue` or :class:`wavebench.pipeline.queue.SqsQueue`.
         deps: handler dependencies.
         settings: pipeline settings (visibility, waits, retry delay).
     """

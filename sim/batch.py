@@ -6,7 +6,7 @@ stacked into ``(B, n)`` arrays and stepped by the same vectorised code, so the o
 once per step for all of them.
 
 Each ring ``r`` has its own ``Generator(PCG64(seeds[r]))`` and draws its initial jitter and its
-noise in the same order as :class:`sim.engine.Engine` does (noise in blocks of steps, which
+noise in the same order as :class:`wavebench.sim.engine.Engine` does (noise in blocks of steps, which
 yields the same stream), so ring ``r`` of a batch reproduces ``Engine(scenario, seed=seeds[r])``
 with the same parameters. Vehicles never pass each other on a ring, so each vehicle's leader is
 fixed: the next one around the circuit.
@@ -22,11 +22,11 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from wavebench.core.scenarios import Scenario, get_scenario
+from wavebench.sim.car_following import get_model
 from wavebench.sim.controllers.base import Controller, Observation
 from wavebench.sim.engine import EngineParams, equilibrium_speed
 from wavebench.sim.failsafe import SafetyBounds, bound_accel, safe_accel
 from wavebench.sim.kinematics import ballistic_step
-from wavebench.sim.models import get_model
 from wavebench.sim.noise import make_rng
 from wavebench.sim.penetration import cav_mask
 

@@ -2,15 +2,15 @@
 
 One call of :meth:`Engine.step` advances every vehicle by ``scenario.dt``:
 
-1. lane changes (MOBIL, :mod:`sim.lanechange`) on multi-lane roads, decided on the current state
+1. lane changes (MOBIL, :mod:`wavebench.sim.lanechange`) on multi-lane roads, decided on the current state
    every ``mobil.interval`` seconds (three steps by default);
 2. commands: humans from the registered car-following model with the anticipated speed limit as
-   desired speed (:mod:`sim.road`), CAVs from their controller (``sim.controllers``);
-3. the four command stages: raw, raw + Gaussian noise (:mod:`sim.noise`), and both after the
-   fail-safes (:mod:`sim.failsafe`); the noisy fail-safe command is the one applied;
-4. ballistic integration (:mod:`sim.kinematics`);
+   desired speed (:mod:`wavebench.sim.road`), CAVs from their controller (``wavebench.sim.controllers``);
+3. the four command stages: raw, raw + Gaussian noise (:mod:`wavebench.sim.noise`), and both after the
+   fail-safes (:mod:`wavebench.sim.failsafe`); the noisy fail-safe command is the one applied;
+4. ballistic integration (:mod:`wavebench.sim.kinematics`);
 5. on a road: vehicles past the downstream end leave, queued demand enters upstream
-   (:mod:`sim.inflow`).
+   (:mod:`wavebench.sim.inflow`).
 
 Trajectory rows describe the state at time ``t`` together with the commands that brought the
 vehicle there (the step that ended at ``t``), so ``realized_accel`` is ``(speed - previous
@@ -26,12 +26,12 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from wavebench.core.scenarios import Scenario
+from wavebench.sim.car_following import ModelSpec, get_model
 from wavebench.sim.controllers.base import Controller, Observation
 from wavebench.sim.failsafe import SafetyBounds, bound_accel, is_safe_pair, safe_accel
 from wavebench.sim.inflow import Inflow
 from wavebench.sim.kinematics import ballistic_step
-from wavebench.sim.lanechange import LANE_STRIDE, MobilParams, Neighbours, lane_changes
-from wavebench.sim.models import ModelSpec, get_model
+from wavebench.sim.lanechange import LANE_STRIDE, LaneNeighbours, MobilParams, lane_changes
 from wavebench.sim.noise import HUMAN_NOISE_STD, accel_noise, make_rng
 from wavebench.sim.penetration import cav_mask
 from wavebench.sim.road import Road
@@ -57,7 +57,7 @@ class EngineParams:
         anticipation_decel: [m/s^2] braking humans plan for a lower speed limit ahead.
         insert_decel: [m/s^2] a vehicle enters only if it need not brake harder than this.
         cav_lane_change: 1 lets CAVs change lanes with MOBIL, 0 keeps them in their lane.
-        inflow_jitter: [-] relative spread of inflow headways (see :mod:`sim.inflow`).
+        inflow_jitter: [-] relative spread of inflow headways (see :mod:`wavebench.sim.inflow`).
     """
 
     noise_std: float = HUMAN_NOISE_STD  # [m/s^2]
@@ -109,7 +109,7 @@ class Engine:
         human_params: its parameters (the model's defaults if None).
         controller: CAV controller; None runs all-human traffic.
         penetration: share of CAVs (ring: by position, road: by insertion order; see
-            :func:`sim.penetration.cav_mask`). Ignored without a controller.
+            :func:`wavebench.sim.penetration.cav_mask`). Ignored without a controller.
         seed: random seed; the same seed gives the same run bit for bit.
         params: engine settings.
         bounds: fail-safe bounds.
@@ -229,7 +229,7 @@ class Engine:
         return self._seg
 
     # -------------------------------------------------------------- neighbours
-    def _neighbours(self, order: np.ndarray | None = None) -> Neighbours:
+    def _neighbours(self, order: np.ndarray | None = None) -> LaneNeighbours:
         """Leaders, followers and gaps; ``order`` is a known (lane, x) order (skips the sort).
 
         Vehicles never pass each other within a lane (the fail-safe keeps every gap positive), so
@@ -247,7 +247,7 @@ class Engine:
             else:
                 lead, foll = self.nb.lead, self.nb.foll
             gap = (self.x[lead] - self.x) % self.road.length - self.length
-            return Neighbours(order, self.x[order], lead, foll, gap)
+            return LaneNeighbours(order, self.x[order], lead, foll, gap)
         if order is None:
             order = np.argsort(self.lane * LANE_STRIDE + self.x, kind="stable")
         lane_o = self.lane[order]
@@ -260,7 +260,7 @@ class Engine:
         foll[ahead] = behind
         gap = np.full(n, np.inf)
         gap[behind] = self.x[ahead] - self.x[behind] - self.length
-        return Neighbours(order, keys, lead, foll, gap)
+        return LaneNeighbours(order, keys, lead, foll, gap)
 
     # ----------------------------------------------------------------- models
     def _human_accel(self, idx: np.ndarray | slice, gap, v, dv, v0: np.ndarray | float) -> np.ndarray:
@@ -425,7 +425,7 @@ class Engine:
 
     # ------------------------------------------------------------------- rows
     def rows(self) -> dict[str, np.ndarray]:
-        """The current state as the arrays :class:`sim.recorder.Recorder` turns into trajectory rows.
+        """The current state as the arrays :class:`wavebench.sim.recorder.Recorder` turns into trajectory rows.
 
         Identifiers are integer codes: ``id``, ``leader_id``, ``follower_id`` index :attr:`names`
         (-1 for none), ``edge_id`` indexes ``road.edge_ids``, ``vehicle_type`` is True for a CAV.

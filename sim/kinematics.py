@@ -3,7 +3,7 @@
 Within one step the acceleration is constant: ``x += v dt + a dt^2 / 2``, ``v += a dt``. A
 vehicle whose speed would turn negative instead stops inside the step, and its position advances
 by exactly the distance it needs to stop (``v^2 / (2|a|)``), so clipping the speed never makes a
-vehicle jump forward or roll backwards. The fail-safe in :mod:`sim.failsafe` relies on that match.
+vehicle jump forward or roll backwards. The fail-safe in :mod:`wavebench.sim.failsafe` relies on that match.
 """
 
 from __future__ import annotations

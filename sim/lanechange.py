@@ -4,7 +4,7 @@ MOBIL ("minimizing overall braking induced by lane changes") lets a driver ``c``
 adjacent lane when
 
 - *safety*: its new follower ``n`` would not have to brake harder than ``b_safe``
-  (``a_n' >= -b_safe``), and the fail-safe rule of :mod:`sim.failsafe` holds for both new pairs
+  (``a_n' >= -b_safe``), and the fail-safe rule of :mod:`wavebench.sim.failsafe` holds for both new pairs
   (``c`` behind its new leader, ``n`` behind ``c``), so the no-collision guarantee survives;
 - *incentive*: ``a_c' - a_c + p [(a_n' - a_n) + (a_o' - a_o)] > a_th (+ a_bias to the left,
   - a_bias to the right)``, with ``o`` the old follower and primes the accelerations after the
@@ -69,7 +69,7 @@ class MobilParams:
 
 
 @dataclass
-class Neighbours:
+class LaneNeighbours:
     """Who is ahead of and behind whom, in the same lane (indices into the vehicle arrays, -1: none).
 
     Attributes:
@@ -97,7 +97,7 @@ def lane_changes(
     x: np.ndarray,
     v: np.ndarray,
     lane: np.ndarray,
-    nb: Neighbours,
+    nb: LaneNeighbours,
     eligible: np.ndarray,
     direction: int,
     lanes: int,

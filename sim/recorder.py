@@ -1,7 +1,7 @@
 """Buffering the engine's per-step state into trajectory chunks.
 
 The engine hands over, every step, the few arrays it already holds (see
-:meth:`sim.engine.Engine.rows`): identifiers as integer codes, neighbours' codes and speeds, the
+:meth:`wavebench.sim.engine.Engine.rows`): identifiers as integer codes, neighbours' codes and speeds, the
 gap, segment, lane, odometer, CAV flag and the command stages. The recorder copies them into
 preallocated buffers and derives everything else once per chunk, over the whole chunk at once:
 the time stamps, ``y``, ``road_grade``, ``leader_rel_speed``, ``relative_position`` and the
@@ -56,7 +56,7 @@ class Recorder:
 
         Args:
             t: [s] time of the state.
-            rows: :meth:`sim.engine.Engine.rows`; 2-D arrays hold one row per vehicle column.
+            rows: :meth:`wavebench.sim.engine.Engine.rows`; 2-D arrays hold one row per vehicle column.
             names: vehicle names indexed by the codes in ``rows``.
         """
         n = rows["id"].shape[-1]

@@ -3,10 +3,10 @@
 Parameters are given as one flat mapping, the way ``--param K=V`` spells them:
 
 - ``v_des=5`` (no prefix): a parameter of the CAV controller;
-- ``human.T=1.2``: a parameter of the human car-following model (``sim.models``);
-- ``lc.politeness=0.5``: MOBIL lane changing (:class:`sim.lanechange.MobilParams`);
-- ``failsafe.max_decel=6``: fail-safe bounds (:class:`sim.failsafe.SafetyBounds`);
-- ``engine.noise_std=0.2``: engine settings (:class:`sim.engine.EngineParams`).
+- ``human.T=1.2``: a parameter of the human car-following model (``wavebench.sim.car_following``);
+- ``lc.politeness=0.5``: MOBIL lane changing (:class:`wavebench.sim.lanechange.MobilParams`);
+- ``failsafe.max_decel=6``: fail-safe bounds (:class:`wavebench.sim.failsafe.SafetyBounds`);
+- ``engine.noise_std=0.2``: engine settings (:class:`wavebench.sim.engine.EngineParams`).
 
 Unknown names and values that do not convert raise ``ValueError`` naming them.
 """
@@ -20,11 +20,12 @@ from pathlib import Path
 from typing import Any
 
 from wavebench.core.scenarios import Scenario, get_scenario
-from wavebench.sim.controllers import Controller, make_controller, parse_params
+from wavebench.sim.car_following import make_model_params
+from wavebench.sim.controllers import Controller, make_controller
 from wavebench.sim.engine import Engine, EngineParams
 from wavebench.sim.failsafe import SafetyBounds
 from wavebench.sim.lanechange import MobilParams
-from wavebench.sim.models import make_model_params
+from wavebench.sim.params import params_from_overrides
 from wavebench.sim.recorder import Recorder
 from wavebench.sim.trajectory import TrajectoryWriter
 
@@ -109,7 +110,7 @@ def build_engine(
     seed: int = 0,
     human_model: str = "idm",
 ) -> Engine:
-    """An :class:`~sim.engine.Engine` set up from the API's arguments (see :func:`simulate`)."""
+    """An :class:`~wavebench.sim.engine.Engine` set up from the API's arguments (see :func:`simulate`)."""
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
     groups = split_params(params or {})
     if isinstance(controller, str):
@@ -126,9 +127,9 @@ def build_engine(
         controller=ctrl,
         penetration=penetration,
         seed=seed,
-        params=parse_params(EngineParams, groups["engine"]),
-        bounds=parse_params(SafetyBounds, groups["failsafe"]),
-        mobil=parse_params(MobilParams, groups["lc"]),
+        params=params_from_overrides(EngineParams, groups["engine"]),
+        bounds=params_from_overrides(SafetyBounds, groups["failsafe"]),
+        mobil=params_from_overrides(MobilParams, groups["lc"]),
     )
 
 
@@ -147,7 +148,7 @@ def simulate(
     """Run a scenario on the numpy engine and stream its trajectory to ``out``.
 
     Args:
-        scenario: scenario id (``ring-22-v1``) or a :class:`~sim.scenarios.Scenario`.
+        scenario: scenario id (``ring-22-v1``) or a :class:`~wavebench.core.scenarios.Scenario`.
         controller: registered controller name or instance; None runs the all-human baseline.
         penetration: [-] share of CAVs, spread evenly (ignored without a controller).
         params: ``--param`` overrides, see the module docstring.

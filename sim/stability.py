@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import brentq
 
-from wavebench.sim.models import ModelSpec, equilibrium_gap, free_flow_speed, get_model
+from wavebench.sim.car_following import ModelSpec, equilibrium_gap, free_flow_speed, get_model
 
 #: [rad/s] angular frequencies for the numerical amplification check; |F| - 1 ~ omega^2 lambda,
 #: so the smallest one resolves unstable lambda down to about -1e-8.
@@ -229,6 +229,7 @@ def plot(report: StabilityReport, path: str | Path) -> Path:
     path = Path(path)
     title = f"String stability of {report.model}"
     if path.suffix.lower() == ".html":
+        # plotting libraries only for the figure format asked for.
         from plotly.subplots import make_subplots
 
         fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.08,

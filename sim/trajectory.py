@@ -1,4 +1,4 @@
-"""Streaming trajectory files in the contract schema (``pipeline.schema.SCHEMA``).
+"""Streaming trajectory files in the contract schema (``wavebench.core.trajectory.SCHEMA``).
 
 Simulators hand over column chunks as they go; the writer buffers at most ``chunk_rows`` rows, so
 an hour-long 5-lane run never sits in memory. The file is written under a temporary name in the
@@ -34,7 +34,7 @@ from wavebench.core.trajectory import SCHEMA, TIME_DECIMALS
 #: The in-memory type of string columns on their way to Parquet.
 DICTIONARY = pa.dictionary(pa.int32(), pa.string())
 
-#: Parquet settings: snappy (as the pipeline writes, see ``pipeline.readers.PARQUET_OPTIONS``)
+#: Parquet settings: snappy (as the pipeline writes, see ``wavebench.pipeline.readers.PARQUET_OPTIONS``)
 #: is faster than zstd for a few percent more bytes. Dictionary-encoding float columns costs more
 #: than it saves (they rarely repeat), while identifiers repeat on every row. Min/max statistics
 #: are kept only on the columns a reader prunes row groups by (time, position, lane): every row

@@ -114,3 +114,18 @@ class Client:
             if run.get("status") in FINAL or time.monotonic() >= deadline:
                 return run
             time.sleep(poll_s)  # the API has no push channel; polling is its protocol
+
+
+def upload_with_progress(client: Client, file: Path, query: list[tuple[str, str]], progress: bool = True) -> dict:
+    """Stream ``file`` to the server with a progress bar; returns the 202 answer.
+
+    Raises:
+        wavebench.client.ApiError: the server refused the upload (message in the API's error shape).
+    """
+    # rich only when a command shows a bar: notebooks and scripts import the client without it.
+    from rich.progress import BarColumn, DownloadColumn, Progress, TransferSpeedColumn
+
+    with Progress("[progress.description]{task.description}", BarColumn(), DownloadColumn(),
+                  TransferSpeedColumn(), disable=not progress, transient=True) as bar:
+        task = bar.add_task(f"uploading {file.name}", total=file.stat().st_size)
+        return client.upload(file, query, on_chunk=lambda n: bar.update(task, advance=n))

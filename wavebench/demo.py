@@ -13,7 +13,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from wavebench.client import Client, upload_with_progress
 from wavebench.core.scenarios import get_scenario
+from wavebench.sim.run import simulate
+from wavebench.web.auth import TokenStore
 
 #: Scenario of the demo: the seed paper's case.
 DEMO_SCENARIO = "i210-5lane-v1"
@@ -70,6 +73,7 @@ class BackgroundServer:
     """uvicorn serving an app in a thread, on 127.0.0.1 unless told otherwise."""
 
     def __init__(self, app, host: str, port: int) -> None:
+        # uvicorn (and its event loop) only once a server starts.
         import uvicorn
 
         self.server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning",
@@ -102,7 +106,6 @@ class BackgroundServer:
 
 def demo_token(data_dir: Path) -> str:
     """An admin token for the demo, kept (owner-readable only) in the data dir and reused."""
-    from wavebench.web.auth import TokenStore
 
     path = data_dir / "demo-token"
     tokens = TokenStore.in_data_dir(data_dir)
@@ -119,9 +122,9 @@ def demo_token(data_dir: Path) -> str:
 def simulate_runs(scenario_id: str, sim_dir: Path, duration: float, seed: int,
                   say: Callable[[str], None]) -> dict[str, Path]:
     """Simulate every demo run not simulated yet; returns name -> trajectory file."""
+    # rich draws the bar; imported when the demo simulates, not when it is imported.
     from rich.progress import BarColumn, Progress, TimeRemainingColumn
 
-    from wavebench.sim.run import simulate
 
     sim_dir.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
@@ -148,8 +151,6 @@ def submit_runs(scenario_id: str, url: str, token: str, pipeline, files: dict[st
     Returns:
         The run ids of the demo's runs, in :data:`DEMO_RUNS` order.
     """
-    from wavebench.client import Client
-    from wavebench.commands.submit import upload
 
     existing = {r.metadata.notes: r for r in pipeline.list_runs(scenario_id=scenario_id, status="done")}
     finished = []
@@ -166,7 +167,7 @@ def submit_runs(scenario_id: str, url: str, token: str, pipeline, files: dict[st
         if run.is_baseline:
             query.append(("is_baseline", "true"))
         with Client(url, token) as client:
-            accepted = upload(client, files[run.name], query)
+            accepted = upload_with_progress(client, files[run.name], query)
             say(f"{run.name}: submitted as run {accepted['run_id']}, processing...")
             result = client.wait(accepted["run_id"], timeout_s)
         if result.get("status") != "done":

@@ -1,9 +1,9 @@
 """The JSON API: uploads, runs, leaderboards, plot data and scenarios.
 
 Reading is public; submitting needs a token and changing what others see (baselines,
-re-processing, deleting) an admin token (:mod:`web.auth`). Every response has a model, so the
+re-processing, deleting) an admin token (:mod:`wavebench.web.auth`). Every response has a model, so the
 OpenAPI schema at ``/openapi.json`` documents each shape; every error has the one shape of
-:mod:`web.errors`. Pipeline calls block (files, SQLite, DuckDB), so the handlers are plain
+:mod:`wavebench.web.errors`. Pipeline calls block (files, SQLite, DuckDB), so the handlers are plain
 functions that FastAPI runs in its thread pool, except the upload, which streams the body
 asynchronously first, and the leaderboard, which answers from its cache on the event loop.
 """
@@ -14,13 +14,14 @@ from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 
 from wavebench.core.errors import InvalidInput
-from wavebench.pipeline.service import DEFAULT_DISTRIBUTION, Pipeline
+from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
+from wavebench.pipeline.service import Pipeline
 from wavebench.web import plots, views
 from wavebench.web.auth import Principal, require_admin, require_submitter
 from wavebench.web.cache import RenderCache
 from wavebench.web.conditional import cached_response
 from wavebench.web.fastpath import PASS, CachedRead
-from wavebench.web.models import (
+from wavebench.web.schemas import (
     Accepted,
     Comparison,
     DistributionView,
@@ -164,7 +165,7 @@ def _leaderboard_key(scenario_id: str, distribution: str) -> tuple[str, str]:
 
 
 def fast_leaderboard(pipeline: Pipeline, cache: RenderCache) -> CachedRead:
-    """The leaderboard route's cache hits, for :class:`web.fastpath.FastReads` to answer."""
+    """The leaderboard route's cache hits, for :class:`wavebench.web.fastpath.FastReads` to answer."""
 
     def fingerprint() -> object:
         # A remote store must be listed to know its revision: that is the route's job, in a thread.

@@ -24,14 +24,14 @@ from wavebench.web import api, errors, pages, vendor
 from wavebench.web.auth import TokenStore
 from wavebench.web.cache import RenderCache
 from wavebench.web.fastpath import FastReads
-from wavebench.web.models import ErrorResponse
+from wavebench.web.schemas import ErrorResponse
 from wavebench.web.settings import WebSettings
 
 _HERE = Path(__file__).parent
 
 
 class LeaderboardApp(FastAPI):
-    """FastAPI with :class:`web.fastpath.FastReads` asked first, in front of all middleware.
+    """FastAPI with :class:`wavebench.web.fastpath.FastReads` asked first, in front of all middleware.
 
     Attributes:
         fast_reads: answers fresh cache hits of the hot reads; None sends everything through
@@ -56,7 +56,7 @@ def create_app(settings: WebSettings | None = None, pipeline: Pipeline | None = 
     Returns:
         The FastAPI application, with ``app.state.pipeline``, ``app.state.tokens``,
         ``app.state.settings`` and ``app.state.fast_read_hits`` (answers sent by
-        :mod:`web.fastpath`, by read) set.
+        :mod:`wavebench.web.fastpath`, by read) set.
     """
     settings = settings or WebSettings()
     owned = pipeline is None

@@ -3,7 +3,7 @@
 Ranking 1,000 runs reads every KPI row from the catalog and runs the leaderboard query: about a
 third of a second, which 50 concurrent readers would turn into seconds. The rendered JSON is
 kept per (scenario, distribution) together with the catalog's revision
-(:meth:`pipeline.service.Pipeline.revision`, a few microseconds to read), which changes with
+(:meth:`wavebench.pipeline.service.Pipeline.revision`, a few microseconds to read), which changes with
 every write to the catalog, so a new, finished, re-processed, deleted or re-baselined run shows
 at once. ``max_age_s`` is only a safety net for changes outside the catalog: an entry that is
 merely old is served once more while one background thread renders its successor, so readers
@@ -48,7 +48,7 @@ class Rendered:
     gzipped: bytes
     etag: str
     gzip_etag: str
-    #: Ready-to-send answers built from this body (:func:`web.conditional.wire`), by choice of
+    #: Ready-to-send answers built from this body (:func:`wavebench.web.conditional.wire`), by choice of
     #: encoding, 304 and media type; filled on first use, gone with the entry.
     wires: dict = field(default_factory=dict, compare=False, repr=False)
 
@@ -106,7 +106,7 @@ class RenderCache:
         """The cached body for ``key`` when its fingerprint matches and it is younger than
         ``max_age_s``, else None; never blocks, never renders, never starts a refresh.
 
-        What :mod:`web.fastpath` answers from: anything else (a miss, an old entry, an error)
+        What :mod:`wavebench.web.fastpath` answers from: anything else (a miss, an old entry, an error)
         is left to the route, which owns rendering and refreshing.
         """
         entry = self._entries.get(key)

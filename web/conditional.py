@@ -1,4 +1,4 @@
-"""Conditional, content-negotiated responses for pre-rendered bodies (:class:`web.cache.Rendered`).
+"""Conditional, content-negotiated responses for pre-rendered bodies (:class:`wavebench.web.cache.Rendered`).
 
 A leaderboard's JavaScript re-reads the same JSON whenever the page is opened or the
 distribution changes, and a client polling for new results does the same. Each response
@@ -67,7 +67,7 @@ def cached_response(request: Request, rendered: Rendered, media_type: str = "app
 def wire(rendered: Rendered, gzipped: bool, not_modified: bool, media_type: str) -> Wire:
     """What :func:`cached_response` sends for this choice, built once per rendered body.
 
-    :mod:`web.fastpath` sends these bytes itself; building them with the very code the routes
+    :mod:`wavebench.web.fastpath` sends these bytes itself; building them with the very code the routes
     use keeps both answers identical, header for header.
     """
     choice = (gzipped, not_modified, media_type)

@@ -1,7 +1,7 @@
 """One JSON error shape for every failure, and an HTML page for browsers.
 
 Every error leaves the app as ``{"error": {"code", "message", "problems": [...]}}``
-(:meth:`pipeline.errors.WavebenchError.to_dict`) with the error's HTTP status: our own errors,
+(:meth:`wavebench.core.errors.WavebenchError.to_dict`) with the error's HTTP status: our own errors,
 FastAPI's request validation errors, unknown routes and unexpected exceptions alike. A browser
 asking for an HTML page gets the same message rendered as a page.
 """

@@ -1,12 +1,12 @@
 """Cache hits of public reads answered in a plain ASGI layer in front of FastAPI and its middleware.
 
 The leaderboard JSON and page are read far more often than anything else, and a hit of their
-render cache (:mod:`web.cache`) is a few bytes already encoded. Through FastAPI such a hit still
+render cache (:mod:`wavebench.web.cache`) is a few bytes already encoded. Through FastAPI such a hit still
 pays for routing, the request object, parameter validation, dependency resolution, a response
 object and the middleware stack: about 0.3 ms of Python per request, which is what 50
 concurrent clients queue behind. This layer recognises those paths by prefix, reads the same
 cache with the same fingerprint the route uses, and sends bytes built once per cached body by
-the route's own code (:func:`web.conditional.wire`), so both answer identically, header for
+the route's own code (:func:`wavebench.web.conditional.wire`), so both answer identically, header for
 header; about 12 µs of Python per hit, most of it reading the catalog's revision.
 
 It only ever answers a *fresh* hit: a miss, an entry past its age limit, an unknown scenario or
@@ -63,7 +63,7 @@ class CachedRead:
 
 
 class FastReads:
-    """Sends fresh cache hits of ``reads`` itself; :class:`web.app.LeaderboardApp` asks it first.
+    """Sends fresh cache hits of ``reads`` itself; :class:`wavebench.web.app.LeaderboardApp` asks it first.
 
     Args:
         reads: the cache-backed reads to answer.

@@ -8,7 +8,7 @@ from fastapi.responses import HTMLResponse
 
 from wavebench.core.errors import InvalidInput
 from wavebench.core.scenarios import SCENARIOS, get_scenario
-from wavebench.pipeline.service import DEFAULT_DISTRIBUTION
+from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
 from wavebench.web import views
 from wavebench.web.api import MAX_COMPARED
 from wavebench.web.cache import RenderCache
@@ -78,7 +78,7 @@ def _page_key(scenario_id: str, distribution: str) -> tuple[str, str, str]:
 
 
 def fast_leaderboard_page(cache: RenderCache) -> CachedRead:
-    """The leaderboard page's cache hits, for :class:`web.fastpath.FastReads` to answer."""
+    """The leaderboard page's cache hits, for :class:`wavebench.web.fastpath.FastReads` to answer."""
     return CachedRead(name="leaderboard page", prefix="/leaderboard/", cache=cache, key=_page_key,
                       fingerprint=lambda: None, param="distribution", default=DEFAULT_DISTRIBUTION,
                       media_type="text/html; charset=utf-8")

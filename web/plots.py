@@ -15,7 +15,10 @@ from fastapi import APIRouter, Query, Request
 from pydantic import BaseModel, Field
 
 from wavebench.core.errors import NotFound
-from wavebench.pipeline.service import DEFAULT_DISTRIBUTION, Pipeline
+from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
+
+#: Decimals kept in plot data: 0.01 m/s, 0.01 m/s^2 and 0.1 s / 0.1 m are below what a chart shows.
+from wavebench.pipeline.service import Pipeline
 
 #: Decimals kept in plot data: 0.01 m/s, 0.01 m/s^2 and 0.1 s / 0.1 m are below what a chart shows.
 _DECIMALS = 3

@@ -18,7 +18,7 @@ class WebSettings(PipelineSettings):
         run_consumer: process the queue in this process (start/stop with the app's lifespan).
         cors_origins: origins allowed to call the JSON API from a browser (none by default).
         fast_reads: answer fresh cache hits of the leaderboard JSON and page before FastAPI
-            routes them (:mod:`web.fastpath`); off, every request goes through the routes, with
+            routes them (:mod:`wavebench.web.fastpath`); off, every request goes through the routes, with
             the same answers, only slower.
     """
 

@@ -12,7 +12,7 @@ import json
 from pydantic import ValidationError
 
 from wavebench.core.errors import Forbidden, InvalidInput, Problem
-from wavebench.pipeline.service import RunMetadata
+from wavebench.pipeline.records import RunMetadata
 from wavebench.web.auth import Principal
 from wavebench.web.errors import invalid_from_validation
 
@@ -32,7 +32,7 @@ def parse_param_value(text: str) -> float | str:
         return text
 
 
-def parse_params(fields: dict[str, list[str]]) -> dict[str, float | str]:
+def params_from_fields(fields: dict[str, list[str]]) -> dict[str, float | str]:
     """Controller parameters from a ``params`` JSON object and/or repeated ``param=K=V`` fields."""
     params: dict[str, float | str] = {}
     for text in fields.get("params", []):
@@ -82,7 +82,7 @@ def metadata_from_fields(fields: dict[str, list[str]], filename: str, principal:
     given: dict[str, object] = {k: last[k] for k in ("controller", "engine", "engine_version", "format", "notes")
                                 if k in last}
     given["scenario_id"] = last.get("scenario_id", last.get("scenario", ""))
-    given["params"] = parse_params(fields)
+    given["params"] = params_from_fields(fields)
     for name in ("penetration", "seed"):
         if last.get(name, "").strip():
             given[name] = last[name]

@@ -11,8 +11,10 @@ from typing import Any
 
 from wavebench.core.errors import NotFound
 from wavebench.core.scenarios import SCENARIOS, get_scenario
-from wavebench.pipeline.service import DEFAULT_DISTRIBUTION, Pipeline, RunRecord
-from wavebench.web.models import (
+from wavebench.energy.distributions import DEFAULT_DISTRIBUTION, DISTRIBUTIONS
+from wavebench.pipeline.records import RunRecord
+from wavebench.pipeline.service import Pipeline
+from wavebench.web.schemas import (
     Comparison,
     DistributionView,
     Kpi,
@@ -140,7 +142,6 @@ def scenarios(pipeline: Pipeline) -> list[ScenarioView]:
 
 def distributions() -> list[DistributionView]:
     """The registered vehicle distributions."""
-    from wavebench.energy.distributions import DISTRIBUTIONS
 
     return [DistributionView(id=d.id, title=d.title) for d in DISTRIBUTIONS.values()]
 

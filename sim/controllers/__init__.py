@@ -11,7 +11,6 @@ from wavebench.sim.controllers.base import (
     Controller,
     Observation,
     make_controller,
-    parse_params,
     register_controller,
 )
 from wavebench.sim.controllers.follower_stopper import FollowerStopper, FollowerStopperParams
@@ -35,7 +34,6 @@ __all__ = [
     "load_env_plugins",
     "load_plugin",
     "make_controller",
-    "parse_params",
     "register_controller",
     "register_function_controller",
 ]

@@ -7,12 +7,14 @@ fail-safe. Engines (numpy and SUMO) apply the fail-safe and record all four comm
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
+
+from wavebench.sim.controllers.plugins import load_plugin
+from wavebench.sim.params import params_from_overrides
 
 
 @dataclass(frozen=True)
@@ -78,25 +80,6 @@ def register_controller(name: str) -> Callable[[type[Controller]], type[Controll
     return deco
 
 
-def parse_params(params_cls: type, overrides: Mapping[str, Any]) -> Any:
-    """Build ``params_cls`` from ``{"field": value}``; strings are converted to the field type.
-
-    Raises:
-        ValueError: naming an unknown field or a value that does not convert.
-    """
-    known = {f.name: f for f in dataclasses.fields(params_cls)}
-    kwargs = {}
-    for key, raw in overrides.items():
-        if key not in known:
-            raise ValueError(f"{params_cls.__name__} has no parameter {key!r}; known: {', '.join(known)}")
-        default = getattr(params_cls(), key)
-        try:
-            kwargs[key] = type(default)(raw) if isinstance(raw, str) else raw
-        except (TypeError, ValueError):
-            raise ValueError(f"{params_cls.__name__}.{key}: cannot read {raw!r} as {type(default).__name__}") from None
-    return params_cls(**kwargs)
-
-
 def make_controller(name: str, overrides: Mapping[str, Any] | None = None) -> Controller:
     """Instantiate the registered controller ``name`` with parameter overrides (``--param K=V``).
 
@@ -106,8 +89,6 @@ def make_controller(name: str, overrides: Mapping[str, Any] | None = None) -> Co
     """
     cls = CONTROLLERS.get(name)
     if cls is None and ":" in name:
-        from wavebench.sim.controllers.plugins import load_plugin  # lazy: base stays importable on its own
-
         source, _, attr = name.rpartition(":")
         module = load_plugin(source)
         found = getattr(module, attr, None)
@@ -116,4 +97,4 @@ def make_controller(name: str, overrides: Mapping[str, Any] | None = None) -> Co
     if cls is None:
         known = ", ".join(sorted(CONTROLLERS))
         raise KeyError(f"unknown controller {name!r}; known controllers: {known}")
-    return cls(parse_params(cls.Params, overrides or {}))
+    return cls(params_from_overrides(cls.Params, overrides or {}))

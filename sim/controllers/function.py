@@ -6,7 +6,7 @@
     def gentle(obs, params):
         return params.k * (obs.v_lead - obs.v)
 
-wraps ``gentle`` into a :class:`~sim.controllers.base.Controller` subclass registered under
+wraps ``gentle`` into a :class:`~wavebench.sim.controllers.base.Controller` subclass registered under
 ``"gentle"``, so ``make_controller("gentle", {"k": "0.3"})`` and ``--controller gentle --param
 k=0.3`` work. The function gets the :class:`~sim.controllers.base.Observation` of all controlled
 vehicles and returns their accelerations [m/s^2] (an array of shape ``(n,)`` or a scalar).

@@ -12,8 +12,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from wavebench.sim.car_following import IDMParams, idm_accel_unfloored
 from wavebench.sim.controllers.base import Controller, Observation, register_controller
-from wavebench.sim.models import IDMParams, idm_accel_unfloored
 
 _IDM = IDMParams()
 

@@ -10,11 +10,11 @@ subscriptions under libsumo):
    fraction of the cost, and it gives followers for free;
 3. compute the command: the human IDM (desired speed capped at the edge's speed limit) plus
    Gaussian noise for humans, the named controller for CAVs, then the shared fail-safe of
-   :mod:`sim.failsafe` with the speed limit as cap;
+   :mod:`wavebench.sim.failsafe` with the speed limit as cap;
 4. apply it with ``setSpeed(v + a dt)``. Every vehicle runs with speed mode 0, so SUMO's own
    safe-speed, acceleration and speed-limit checks are off and our command is what happens (the
    fail-safe does their job, identically in both engines). SUMO's collision check stays on
-   (``--collision.action warn``) and counts any collision into ``RunInfo.collisions`` (:class:`sim.run.RunInfo`).
+   (``--collision.action warn``) and counts any collision into ``RunInfo.collisions`` (:class:`wavebench.sim.run.RunInfo`).
 
 With ``--step-method.ballistic`` SUMO advances a vehicle by ``(v + v') dt / 2`` when told its next
 speed is ``v'``: the same ballistic scheme as the numpy engine.
@@ -33,14 +33,16 @@ from typing import Any
 import numpy as np
 
 from wavebench.core.scenarios import Scenario, get_scenario
-from wavebench.sim.controllers import Controller, Observation, make_controller, parse_params
+from wavebench.sim.car_following import IDMParams, get_model, idm_accel
+from wavebench.sim.controllers import Controller, Observation, make_controller
 from wavebench.sim.engine import EngineParams, equilibrium_speed
 from wavebench.sim.failsafe import SafetyBounds, apply_failsafe
-from wavebench.sim.models import IDMParams, get_model, idm_accel
 from wavebench.sim.noise import HUMAN_NOISE_STD, accel_noise, make_rng
+from wavebench.sim.params import params_from_overrides
 from wavebench.sim.road import Road
 from wavebench.sim.run import RunInfo, split_params
 from wavebench.sim.sumo.demand import CAV_PREFIX, HUMAN_PREFIX, Demand, write_demand
+from wavebench.sim.sumo.install import require_libsumo
 from wavebench.sim.sumo.network import Network, build_network
 from wavebench.sim.sumo.trajectory import StepRows
 from wavebench.sim.trajectory import TrajectoryWriter
@@ -59,13 +61,9 @@ def _sumo_args(network: Network, routes: Path, scenario: Scenario, seed: int) ->
     ]
 
 
-def _import_libsumo() -> Any:
-    from wavebench.sim.sumo import require_libsumo
-
-    return require_libsumo()
 
 
-class _Neighbours:
+class _SumoLaneNeighbours:
     """Leaders and followers of all vehicles from one vectorised sort."""
 
     def __init__(self, lane: np.ndarray, s: np.ndarray, ring_length: float | None) -> None:
@@ -113,7 +111,7 @@ def run(
         controller: CAV controller name (``follower-stopper``...) or instance; None means all
             vehicles are human (the baseline), whatever ``penetration`` says.
         penetration: share of CAVs in [0, 1], spread evenly in insertion order.
-        params: ``--param K=V`` overrides as in :func:`sim.run.simulate`: no prefix for the
+        params: ``--param K=V`` overrides as in :func:`wavebench.sim.run.simulate`: no prefix for the
             controller, ``human.`` for the human IDM, ``failsafe.`` for the fail-safe bounds
             (``lc.`` and ``engine.`` belong to the numpy engine and are refused).
         seed: seeds our acceleration noise and SUMO's random streams.
@@ -132,7 +130,7 @@ def run(
         ValueError: bad penetration, duration or parameter.
     """
     started = time.perf_counter()
-    ls = _import_libsumo()
+    ls = require_libsumo()
     scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
     total = float(scenario.duration if duration is None else duration)
     if not total > 0:
@@ -142,8 +140,8 @@ def run(
     if unused:
         raise ValueError(f"--param {', '.join(unused)}: not used by the SUMO backend (SUMO changes lanes "
                          "and inserts vehicles itself)")
-    human = human or parse_params(IDMParams, groups["human"])
-    bounds = bounds or parse_params(SafetyBounds, groups["failsafe"])
+    human = human or params_from_overrides(IDMParams, groups["human"])
+    bounds = bounds or params_from_overrides(SafetyBounds, groups["failsafe"])
     ctrl = make_controller(controller, groups["controller"]) if isinstance(controller, str) else controller
     if ctrl is not None:
         ctrl.reset()
@@ -234,7 +232,7 @@ def _loop(ls: Any, scenario: Scenario, network: Network, demand: Demand, ctrl: C
         limit = road.limits[seg]
         is_cav = cav_of[k]
 
-        nb = _Neighbours(lane, s, ring_length)
+        nb = _SumoLaneNeighbours(lane, s, ring_length)
         has_leader = nb.leader >= 0
         gap = nb.lead_s - s - length
         v_lead = np.where(has_leader, v[np.maximum(nb.leader, 0)], v)

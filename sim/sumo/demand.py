@@ -11,7 +11,7 @@ type (``human_12``, ``av_19``: the contract's prefixes) and SUMO cannot rename a
   of that spacing, as in the numpy engine, each on a route that starts on its edge and goes
   around the circuit ``repeat`` times, more than it can drive in the run at the speed limit.
 
-CAVs are chosen in insertion order by :func:`sim.penetration.cav_mask`, as in the numpy engine.
+CAVs are chosen in insertion order by :func:`wavebench.sim.penetration.cav_mask`, as in the numpy engine.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from wavebench.core.scenarios import Scenario
-from wavebench.sim.models import IDMParams
+from wavebench.sim.car_following import IDMParams
 from wavebench.sim.penetration import cav_mask
 from wavebench.sim.sumo.network import RING_EDGES, Network
 
@@ -131,7 +131,7 @@ def write_demand(scenario: Scenario, network: Network, workdir: Path, *, duratio
 
     Args:
         scenario: the scenario (demand, entry speed, fleet size, vehicle length).
-        network: the network built for it by :func:`sim.sumo.network.build_network`.
+        network: the network built for it by :func:`wavebench.sim.sumo.network.build_network`.
         workdir: directory for ``demand.rou.xml``.
         duration: [s] simulated time; a road schedules insertions up to it.
         penetration: share of CAVs in [0, 1].

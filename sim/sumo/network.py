@@ -1,6 +1,6 @@
 """SUMO road networks built with netconvert from a scenario's segments.
 
-A straight road becomes one SUMO edge per :class:`~sim.scenarios.Segment`, laid along the x axis
+A straight road becomes one SUMO edge per :class:`~wavebench.core.scenarios.Segment`, laid along the x axis
 from x = 0, so SUMO's x coordinate *is* our reference-line position. A ring becomes a closed
 circuit of :data:`RING_EDGES` edges shaped as arcs of one circle.
 

@@ -1,7 +1,7 @@
 """One SUMO step's state as the contract's columns.
 
 The backend collects one :class:`StepRows` per step and hands its :meth:`StepRows.columns` to the
-shared :class:`sim.trajectory.TrajectoryWriter`, which streams them to Parquet or CSV in chunks.
+shared :class:`wavebench.sim.trajectory.TrajectoryWriter`, which streams them to Parquet or CSV in chunks.
 """
 
 from __future__ import annotations

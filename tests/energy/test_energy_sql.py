@@ -14,7 +14,7 @@ import pytest
 from wavebench.energy import duckdb as energy_sql
 from wavebench.energy import formula
 from wavebench.energy.distributions import DISTRIBUTION_IDS, DISTRIBUTIONS, assign_models
-from wavebench.energy.models import (
+from wavebench.energy.fuel_models import (
     ENERGY_MODEL_IDS,
     ENERGY_MODELS,
     ENERGY_VERSION,

@@ -13,7 +13,7 @@ import pytest
 from wavebench.energy import formula
 from wavebench.energy.coefficients import FeasibilityBoundary
 from wavebench.energy.formula import NUMPY, SQL, SqlExpr, literal, sql_result
-from wavebench.energy.models import ENERGY_MODELS
+from wavebench.energy.fuel_models import ENERGY_MODELS
 
 
 @pytest.fixture

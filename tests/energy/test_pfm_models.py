@@ -14,7 +14,7 @@ import pytest
 
 from wavebench.core.units import METERS_PER_MILE
 from wavebench.energy.coefficients import FeasibilityBoundary, PFMCoefficients
-from wavebench.energy.models import (
+from wavebench.energy.fuel_models import (
     ENERGY_MODEL_IDS,
     ENERGY_MODELS,
     ENERGY_VERSION,

@@ -25,7 +25,7 @@ from wavebench.energy.distributions import (
     vehicle_unit,
     vehicle_units,
 )
-from wavebench.energy.models import ENERGY_MODEL_IDS, ENERGY_MODELS
+from wavebench.energy.fuel_models import ENERGY_MODEL_IDS, ENERGY_MODELS
 
 REPO = Path(__file__).resolve().parents[2]
 RAW = json.loads((REPO / "energy" / "data" / "pfm_v1.json").read_text())

@@ -16,7 +16,8 @@ import pytest
 
 from wavebench.pipeline import keys
 from wavebench.pipeline.factories import s3_client
-from wavebench.pipeline.service import RunMetadata, create_pipeline
+from wavebench.pipeline.records import RunMetadata
+from wavebench.pipeline.service import create_pipeline
 from wavebench.pipeline.worker import Worker
 
 

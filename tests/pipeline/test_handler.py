@@ -17,7 +17,8 @@ import pytest
 from wavebench.core.errors import InvalidInput, NotFound, PayloadTooLarge
 from wavebench.pipeline import events, keys
 from wavebench.pipeline.handlers import handler
-from wavebench.pipeline.service import RunMetadata, create_pipeline
+from wavebench.pipeline.records import RunMetadata
+from wavebench.pipeline.service import create_pipeline
 from wavebench.pipeline.settings import load_settings
 
 

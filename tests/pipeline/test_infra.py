@@ -65,7 +65,7 @@ def test_template_passes_cfn_lint_and_sam_translator(tmp_path: Path) -> None:
     assert mapping["Properties"]["FunctionResponseTypes"] == ["ReportBatchItemFailures"]
     assert mapping["Properties"]["EventSourceArn"] == {"Fn::GetAtt": ["RunsQueue", "Arn"]}
     function = resources["ProcessRunFunction"]["Properties"]
-    assert function["Handler"] == "wavebench.pipeline.handlers.handler"
+    assert function["Handler"] == "wavebench.pipeline.aws_lambda.handler"
     assert function["Role"] == {"Fn::GetAtt": ["ProcessRunRole", "Arn"]}
     # No role the translator made on its own (it would carry a broad managed policy).
     assert [k for k, r in resources.items() if r["Type"] == "AWS::IAM::Role"] == ["ProcessRunRole"]

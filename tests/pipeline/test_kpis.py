@@ -16,7 +16,12 @@ from wavebench.core.scenarios import get_scenario
 from wavebench.core.trajectory import SCHEMA
 from wavebench.core.units import METERS_PER_MILE
 from wavebench.energy.distributions import assign_models
-from wavebench.energy.models import fuel_rate_by_model, gallons_per_gram, infeasible_by_model, power_by_model
+from wavebench.energy.fuel_models import (
+    fuel_rate_by_model,
+    gallons_per_gram,
+    infeasible_by_model,
+    power_by_model,
+)
 from wavebench.pipeline.kpis import QUERY_VERSION, RUN_ORDER, KpiParams, compute_kpis
 from wavebench.sim.controllers.follower_stopper import FollowerStopperParams, thresholds
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from wavebench.sim.car_following import IDMParams, idm_accel
 from wavebench.sim.controllers import (
     CONTROLLERS,
     FollowerStopperParams,
@@ -22,7 +23,6 @@ from wavebench.sim.controllers import (
     register_function_controller,
 )
 from wavebench.sim.controllers.follower_stopper import command_speed, region
-from wavebench.sim.models import IDMParams, idm_accel
 
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "controllers.md"
 

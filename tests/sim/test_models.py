@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from wavebench.sim.models import (
+from wavebench.sim.car_following import (
     MODELS,
     IDMParams,
     OVFTLParams,

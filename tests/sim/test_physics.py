@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from wavebench.core.scenarios import Scenario, Segment, get_scenario
+from wavebench.sim.car_following import IDMParams, idm_equilibrium_gap
 from wavebench.sim.controllers.base import Controller
 from wavebench.sim.engine import Engine, EngineParams
 from wavebench.sim.failsafe import SafetyBounds, apply_failsafe, is_safe_pair, safe_accel
 from wavebench.sim.kinematics import ballistic_step
-from wavebench.sim.models import IDMParams, idm_equilibrium_gap
 
 
 class Standstill(Controller):

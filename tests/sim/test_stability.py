@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from wavebench.cli import app
-from wavebench.sim.models import MODELS, IDMParams, OVFTLParams, equilibrium_gap
+from wavebench.sim.car_following import MODELS, IDMParams, OVFTLParams, equilibrium_gap
 from wavebench.sim.stability import (
     alphas,
     amplification,

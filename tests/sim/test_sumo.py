@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 
 import numpy as np
 import pyarrow.csv as pacsv
@@ -24,8 +25,8 @@ def test_sumo_is_available() -> None:
 
 
 def test_missing_libsumo_gives_install_hint(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:
-    real = sumo.importlib.util.find_spec
-    monkeypatch.setattr(sumo.importlib.util, "find_spec",
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
                         lambda name, *a: None if name == "libsumo" else real(name, *a))
     assert not sumo.available()
     with pytest.raises(sumo.SumoUnavailable, match=r"pip install wavebench\[sumo\]"):

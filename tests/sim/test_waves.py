@@ -7,9 +7,9 @@ import pytest
 
 from wavebench.core.scenarios import get_scenario
 from wavebench.sim.batch import simulate_batch
+from wavebench.sim.car_following import IDMParams
 from wavebench.sim.controllers import make_controller
 from wavebench.sim.engine import Engine
-from wavebench.sim.models import IDMParams
 from wavebench.sim.stability import analyze
 
 SEEDS = range(4)

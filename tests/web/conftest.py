@@ -23,7 +23,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from trajectories import road_wave, write  # noqa: E402
 
-from wavebench.pipeline.service import RunMetadata, create_pipeline  # noqa: E402
+from wavebench.pipeline.records import RunMetadata  # noqa: E402
+from wavebench.pipeline.service import create_pipeline  # noqa: E402
 from wavebench.web.app import create_app  # noqa: E402
 from wavebench.web.auth import TokenStore  # noqa: E402
 from wavebench.web.settings import WebSettings  # noqa: E402

@@ -94,7 +94,7 @@ def _run(engine, scenario, controller, penetration, overrides, seed, duration, o
         human = None
         human_keys = {k for k in params if k.startswith("human.")}
         if human_keys:
-            from wavebench.sim.models import make_model_params
+            from wavebench.sim.car_following import make_model_params
 
             human = make_model_params("idm", {k.split(".", 1)[1]: params.pop(k) for k in human_keys})
         return sumo.run(scenario, controller=controller, penetration=penetration, params=params, seed=seed,

@@ -26,7 +26,7 @@ def register(app: typer.Typer) -> None:
         Prints the equilibrium speeds [m/s] and densities [veh/km per lane] at which small
         perturbations grow into stop-and-go waves (lambda = alpha2^2 - alpha3^2 - 2 alpha1 < 0).
         """
-        from wavebench.sim.models import MODELS, make_model_params
+        from wavebench.sim.car_following import MODELS, make_model_params
         from wavebench.sim.stability import analyze, plot
 
         overrides = parse_param_pairs(param)

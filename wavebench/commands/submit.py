@@ -22,20 +22,6 @@ def _query(scenario: str, controller: str, penetration: float | None, params: li
     return query
 
 
-def upload(client, file: Path, query: list[tuple[str, str]], progress: bool = True) -> dict:
-    """Stream ``file`` to the server with a progress bar; returns the 202 answer.
-
-    Raises:
-        wavebench.client.ApiError: the server refused the upload (message in the API's error shape).
-    """
-    from rich.progress import BarColumn, DownloadColumn, Progress, TransferSpeedColumn
-
-    with Progress("[progress.description]{task.description}", BarColumn(), DownloadColumn(),
-                  TransferSpeedColumn(), disable=not progress, transient=True) as bar:
-        task = bar.add_task(f"uploading {file.name}", total=file.stat().st_size)
-        return client.upload(file, query, on_chunk=lambda n: bar.update(task, advance=n))
-
-
 def register(app: typer.Typer) -> None:
     @app.command()
     def submit(
@@ -60,7 +46,7 @@ def register(app: typer.Typer) -> None:
                 raise typer.BadParameter(f"{p!r} is not K=V", param_hint="--param")
         import httpx
 
-        from wavebench.client import ApiError, Client
+        from wavebench.client import ApiError, Client, upload_with_progress
 
         query = _query(scenario, controller, penetration, param, baseline, engine, notes, file.name)
         try:
@@ -69,7 +55,7 @@ def register(app: typer.Typer) -> None:
             raise typer.BadParameter(str(exc), param_hint="--url") from None
         with client:
             try:
-                accepted = upload(client, file, query)
+                accepted = upload_with_progress(client, file, query)
                 typer.echo(accepted["run_id"])
                 run = client.wait(accepted["run_id"], timeout) if wait_ else None
             except ApiError as exc:

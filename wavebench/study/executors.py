@@ -98,6 +98,7 @@ class DaskExecutor:
     name = "dask"
 
     def __init__(self, address: str | None = None, workers: int | None = None) -> None:
+        # dask.distributed takes ~1 s to import; only the dask executor needs it.
         from distributed import Client, LocalCluster
 
         self.address = address
@@ -114,6 +115,7 @@ class DaskExecutor:
         self.workers = len(self._client.scheduler_info().get("workers", {})) or (workers or 1)
 
     def run(self, fn: Callable[..., Any], jobs: Sequence[tuple]) -> Iterator[tuple[int, Any]]:
+        # dask.distributed: see __init__.
         from distributed import as_completed
 
         if not jobs:

@@ -41,9 +41,11 @@ def _title(table: pd.DataFrame, scenario_id: str) -> str:
 
 def write_png(table: pd.DataFrame, path: Path, scenario_id: str) -> Path:
     """Draw the figure with matplotlib into ``path`` (PNG, 150 dpi)."""
+    # matplotlib takes ~0.5 s to import; only figure writing needs it.
     import matplotlib
 
     matplotlib.use("Agg")  # files only; never open a window
+    # pyplot after the backend is chosen
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
 
@@ -96,6 +98,7 @@ def write_png(table: pd.DataFrame, path: Path, scenario_id: str) -> Path:
 
 def build_plotly(table: pd.DataFrame, scenario_id: str):
     """The interactive figure (a ``plotly.graph_objects.Figure``)."""
+    # plotly figures are built only when an HTML figure is written.
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 

@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass, field
 
 from wavebench.core.scenarios import get_scenario
 
-#: Controller names of ``sim.controllers`` that the paper's study sweeps.
+#: Controller names of ``wavebench.sim.controllers`` that the paper's study sweeps.
 FOLLOWER_STOPPER = "follower-stopper"
 IDM_RELAXATION = "idm-relaxation"
 

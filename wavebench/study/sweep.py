@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from wavebench.core.errors import WavebenchError
+from wavebench.sim.run import simulate
 from wavebench.study.executors import Executor
 from wavebench.study.manifest import Entry, Manifest
 from wavebench.study.plan import RunSpec
@@ -87,7 +88,6 @@ def simulate_run(spec: RunSpec, path: str) -> dict[str, Any]:
     Returns:
         ``wall_s`` [s], ``rows``, ``vehicles``, ``cavs`` and ``vehicle_updates``; or ``error``.
     """
-    from wavebench.sim.run import simulate
 
     try:
         info = simulate(spec.scenario_id, spec.controller, spec.penetration, spec.param_dict, seed=spec.seed,

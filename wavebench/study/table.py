@@ -2,7 +2,7 @@
 
 The comparison (improvement, throughput and speed change, the >10 % drop flags) is computed by
 the leaderboard's own query (``sql/leaderboard/leaderboard.sql`` through
-:func:`pipeline.kpis.leaderboard`) over the study's runs, with the study's baseline as the
+:func:`wavebench.pipeline.kpis.leaderboard`) over the study's runs, with the study's baseline as the
 baseline, so the figure flags exactly what the leaderboard would flag for runs of the same
 horizon and seed.
 
@@ -22,7 +22,9 @@ from typing import Any
 import duckdb
 import pandas as pd
 
-from wavebench.pipeline.service import DEFAULT_DISTRIBUTION
+from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
+from wavebench.pipeline.kpis import leaderboard
+from wavebench.pipeline.leaderboard import rows_to_table
 from wavebench.study.manifest import Entry
 
 #: Columns of ``table.csv``, in order.
@@ -67,8 +69,6 @@ def build_table(entries: Sequence[Entry], distribution_id: str = DEFAULT_DISTRIB
     Raises:
         ValueError: the runs span several scenarios or have more than one baseline.
     """
-    from wavebench.pipeline.kpis import leaderboard
-    from wavebench.pipeline.leaderboard import rows_to_table
 
     if not entries:
         return pd.DataFrame(columns=list(COLUMNS))

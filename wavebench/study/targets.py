@@ -15,8 +15,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from wavebench.client import FINAL
-from wavebench.core.errors import WavebenchError
+from wavebench import __version__
+from wavebench.client import FINAL, ApiError, Client
+from wavebench.core.errors import NotFound, WavebenchError
+from wavebench.pipeline.records import RunMetadata
+from wavebench.pipeline.service import create_pipeline
+from wavebench.pipeline.settings import load_settings
 from wavebench.study.plan import BASELINE_CONTROLLER, ENGINE, RunSpec
 
 
@@ -58,8 +62,7 @@ class Target(Protocol):
 
 
 def metadata_fields(spec: RunSpec, is_baseline: bool) -> dict[str, Any]:
-    """The run's metadata as the pipeline's :class:`~pipeline.service.RunMetadata` fields."""
-    from wavebench import __version__
+    """The run's metadata as the pipeline's :class:`~wavebench.pipeline.service.RunMetadata` fields."""
 
     return {
         "scenario_id": spec.scenario_id,
@@ -83,8 +86,6 @@ class PipelineTarget:
     """
 
     def __init__(self, data_dir: Path | None = None) -> None:
-        from wavebench.pipeline.service import create_pipeline
-        from wavebench.pipeline.settings import load_settings
 
         settings = load_settings(data_dir=data_dir)
         settings.data_dir.mkdir(parents=True, exist_ok=True)
@@ -96,7 +97,6 @@ class PipelineTarget:
 
     def submit(self, path: Path, spec: RunSpec, is_baseline: bool) -> tuple[str, bool]:
         """Submit a trajectory; returns ``(run_id, is_baseline)``."""
-        from wavebench.pipeline.service import RunMetadata
 
         metadata = RunMetadata(**metadata_fields(spec, is_baseline), submitter="wavebench-study",
                                filename=path.name)
@@ -113,7 +113,6 @@ class PipelineTarget:
 
     def fetch(self, run_id: str) -> Outcome | None:
         """The run's current status and summary, or None when the pipeline has no such run."""
-        from wavebench.core.errors import NotFound
 
         try:
             record = self.pipeline.get_run(run_id)
@@ -137,7 +136,6 @@ class HttpTarget:
     """
 
     def __init__(self, url: str, token: str, poll_s: float = 0.25, timeout_s: float = 600.0) -> None:
-        from wavebench.client import Client
 
         try:
             self._client = Client(url, token, timeout_s)
@@ -148,7 +146,6 @@ class HttpTarget:
         self.poll_s = poll_s
 
     def _call(self, what: str, fn, *args):
-        from wavebench.client import ApiError
 
         try:
             return fn(*args)
@@ -164,7 +161,6 @@ class HttpTarget:
 
         A baseline refused for lack of an admin token (403) is submitted again as a plain run.
         """
-        from wavebench.client import ApiError
 
         fields = metadata_fields(spec, is_baseline)
         query: list[tuple[str, str]] = [

@@ -9,7 +9,7 @@ Ids are ``pfm-v1/<class>``; a changed number means a new file ``pfm_v2.json`` an
 ``pfm-v2/<class>`` so that old leaderboard rows stay comparable. Everything here is vectorised:
 inputs are numpy arrays (or scalars) of speed v [m/s] and acceleration a [m/s^2]. The functions
 ``*_by_model`` evaluate a different model per row. The formulas themselves live in
-``energy.formula``, which ``energy.duckdb`` also turns into the SQL macros: one formula for both.
+``wavebench.energy.formula``, which ``wavebench.energy.duckdb`` also turns into the SQL macros: one formula for both.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ directly and shared by the numpy engine and the SUMO backend.
 Besides the acceleration, a model may register two optional closed forms used by the stability
 analysis and the engine's physics tests: the equilibrium gap ``s_e(v)`` (the gap at which
 ``f(s, v, 0) = 0``) and the partial derivatives at equilibrium. Models without them get numerical
-versions (bisection, central differences) from :func:`equilibrium_gap` and ``sim.stability``.
+versions (bisection, central differences) from :func:`equilibrium_gap` and ``wavebench.sim.stability``.
 """
 
 from __future__ import annotations
@@ -22,6 +22,8 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
+
+from wavebench.sim.params import params_from_overrides
 
 AccelFn = Callable[[np.ndarray, np.ndarray, np.ndarray, object], np.ndarray]
 #: ``(v, params) -> s_e`` [m]: the equilibrium gap at speed ``v`` [m/s].
@@ -230,11 +232,7 @@ def make_model_params(name: str, overrides: Mapping[str, Any] | None = None) -> 
     Raises:
         KeyError: unknown model. ValueError: unknown field or bad value, naming it.
     """
-    from wavebench.sim.controllers.base import (
-        parse_params,  # lazy: the controllers package imports this module
-    )
-
-    return parse_params(get_model(name).params, overrides or {})
+    return params_from_overrides(get_model(name).params, overrides or {})
 
 
 def _spec(model: str | ModelSpec) -> ModelSpec:

@@ -1,6 +1,6 @@
 """Response models of the JSON API: what the OpenAPI schema documents and the pages read.
 
-The pipeline's records and KPI rows are mapped onto these in :mod:`web.views`, so the public
+The pipeline's records and KPI rows are mapped onto these in :mod:`wavebench.web.views`, so the public
 shapes stay stable when the pipeline adds a column.
 """
 
@@ -11,7 +11,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
-from wavebench.pipeline.service import RunMetadata, RunStatus
+from wavebench.pipeline.records import RunMetadata, RunStatus
 
 
 class ProblemModel(BaseModel):
