@@ -16,7 +16,7 @@ from pydantic import ValidationError
 
 from wavebench.pipeline.queue import connect_sqlite
 from wavebench.pipeline.records import RunMetadata, RunRecord
-from wavebench.pipeline.sqlfile import statements
+from wavebench.sql import statements
 
 
 class Catalog:
@@ -32,7 +32,7 @@ class Catalog:
         self.path = Path(path)
         self.energy_version = energy_version
         self.query_version = query_version
-        self._sql = statements("catalog")
+        self._sql = statements("store/catalog.sql")
         self._con = connect_sqlite(self.path)
         self._con.executescript(self._sql["schema"])
         self._lock = threading.Lock()

@@ -33,6 +33,7 @@ from wavebench.energy.duckdb import register as register_energy
 from wavebench.energy.fuel_models import ENERGY_VERSION
 from wavebench.pipeline import sqlrun
 from wavebench.pipeline.sqlrun import Step
+from wavebench.pipeline.trajectories import EXPORT_ORDER
 from wavebench.sim.controllers.follower_stopper import FollowerStopperParams
 
 #: Run order of one run's KPIs. ``trajectory`` and ``energy_trace`` are views: the first only
@@ -71,8 +72,9 @@ RUN_ORDER: tuple[Step, ...] = (
 #: The leaderboard layer: reads ``run_kpis`` (stored results of many runs), not one trajectory.
 LEADERBOARD_ORDER: tuple[Step, ...] = (Step("leaderboard", "leaderboard"),)
 
-#: Version of the queries: changes whenever any file, its kind or the order changes.
-QUERY_VERSION: str = "kpi-" + sqlrun.fingerprint(RUN_ORDER + LEADERBOARD_ORDER)
+#: Version of the queries: changes whenever any file a stored result depends on (the run's KPIs,
+#: the leaderboard, the per-sample export), its kind or the order changes.
+QUERY_VERSION: str = "kpi-" + sqlrun.fingerprint(RUN_ORDER + LEADERBOARD_ORDER + EXPORT_ORDER)
 
 #: Relations a page plots or lists, returned in :attr:`KpiResult.tables` (small by construction:
 #: per vehicle, per bin or one row; the per-sample staging relations are left out).

@@ -15,7 +15,7 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-from wavebench.pipeline.sqlfile import statements
+from wavebench.sql import statements
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ class LocalQueue:
         self.max_receives = max_receives
         self.poll_interval_s = poll_interval_s
         self.arn = arn
-        self._sql = statements("queue")
+        self._sql = statements("store/queue.sql")
         self._con = connect_sqlite(self.path)
         self._con.executescript(self._sql["schema"])
         self._lock = threading.Lock()

@@ -22,11 +22,9 @@ from typing import Any
 import duckdb
 import pyarrow as pa
 
-#: The top-level ``sql/`` folder of the checkout (the package is installed editable, so the
-#: folder sits next to ``pipeline/``).
-SQL_DIR = Path(__file__).resolve().parents[1] / "sql"
+from wavebench.sql import SQL_DIR, read
 
-LAYERS = ("staging", "kpi", "leaderboard")
+LAYERS = ("staging", "kpi", "leaderboard", "export")
 KINDS = ("view", "table")
 
 # Comments and string literals are removed before looking for parameters, so "$5" in a comment or
@@ -111,7 +109,7 @@ def load(step: Step, sql_dir: Path = SQL_DIR) -> SqlFile:
         FileNotFoundError: the file does not exist.
         ValueError: a view's file uses parameters (DuckDB cannot store them in a view).
     """
-    sql = SqlFile(step, (Path(sql_dir) / step.path).read_text(encoding="utf-8"))
+    sql = SqlFile(step, read(step.path, sql_dir))
     if step.kind == "view" and sql.parameters:
         raise ValueError(f"{step.path}: a view cannot take parameters, found {sql.parameters}")
     return sql

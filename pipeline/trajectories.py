@@ -14,7 +14,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from wavebench.core.trajectory import SCHEMA
-from wavebench.pipeline.sqlfile import statements
+from wavebench.pipeline import sqlrun
+from wavebench.pipeline.sqlrun import Step
 
 #: Distribution whose vehicle-to-model assignment the energy columns use (the paper's fleet mix).
 DISTRIBUTION = "fleet-mix-v1"
@@ -32,15 +33,22 @@ TRAJECTORY_ENERGY_SCHEMA = pa.schema(list(SCHEMA) + list(ENERGY_FIELDS))
 
 _BATCH_ROWS = 256_000
 
+#: The export query; part of the query version (``wavebench.pipeline.kpis.QUERY_VERSION``).
+EXPORT_ORDER: tuple[Step, ...] = (Step("export", "trajectory_energy"),)
 
-def write_trajectory_energy(con: duckdb.DuckDBPyConnection, dst: Path, *, distribution_id: str = DISTRIBUTION) -> int:
+
+def write_trajectory_energy(con: duckdb.DuckDBPyConnection, dst: Path, *, distribution_id: str = DISTRIBUTION,
+                            sql_dir: Path = sqlrun.SQL_DIR) -> int:
     """Write the trajectory with energy columns from a connection ``compute_kpis`` ran on.
 
     Returns:
         Number of rows written.
     """
-    sql = statements("trajectory_energy")["trajectory_energy"]
-    reader = con.sql(sql, params={"distribution_id": distribution_id}).to_arrow_reader(_BATCH_ROWS)
+    sql = sqlrun.load(EXPORT_ORDER[0], sql_dir)
+    try:
+        reader = con.sql(sql.body, params=sql.bind({"distribution_id": distribution_id})).to_arrow_reader(_BATCH_ROWS)
+    except duckdb.Error as exc:
+        raise type(exc)(f"{sql.step.path}: {exc}") from exc
     rows = 0
     with pq.ParquetWriter(dst, TRAJECTORY_ENERGY_SCHEMA) as writer:
         for batch in reader:

@@ -1,14 +1,14 @@
--- trajectory_energy: every trajectory row with its energy under one vehicle distribution, for the
---                    `trajectories` Glue table (cross-run queries in Athena).
+-- trajectory_energy: every trajectory row with its energy under one vehicle distribution.
+-- Purpose: the stored per-sample result behind the `trajectories` Glue table (cross-run queries
+--          in Athena); part of the query version, since it is stored.
 -- Grain:   one row per (vehicle id, time_step) of the converted trajectory; energy columns are
 --          null outside the measured window (warm-up, outside the domain), as in the KPIs.
 -- Inputs:  trajectory_source (the converted Parquet), measured_samples (its denoised `accel`)
---          and vehicle_models, left on the connection by pipeline.kpis.compute_kpis; energy only
---          through the functions energy.duckdb registers, evaluated once per measured sample for
+--          and vehicle_models, left on the connection by wavebench.pipeline.kpis.compute_kpis;
+--          energy only through the functions wavebench.energy.duckdb registers, evaluated once per measured sample for
 --          the one model the distribution gives its vehicle.
 -- Params:  $distribution_id the distribution whose vehicle-to-model assignment is used.
 
--- name: trajectory_energy
 SELECT
     t.*,
     m.distribution_id,

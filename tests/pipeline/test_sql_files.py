@@ -24,8 +24,9 @@ from wavebench.pipeline.kpis import (
     compute_kpis,
     leaderboard,
 )
+from wavebench.pipeline.trajectories import EXPORT_ORDER, write_trajectory_energy
 
-ALL_STEPS = RUN_ORDER + LEADERBOARD_ORDER
+ALL_STEPS = RUN_ORDER + LEADERBOARD_ORDER + EXPORT_ORDER
 RUN_KPIS_SCHEMA = pa.schema([
     ("run_id", pa.string()), ("scenario_id", pa.string()), ("distribution_id", pa.string()),
     ("controller", pa.string()), ("is_baseline", pa.bool_()), ("fuel_economy_mpg", pa.float64()),
@@ -41,7 +42,9 @@ def empty_run(tmp_path) -> Path:
 
 
 def test_every_sql_file_is_in_the_run_order_once_and_named_after_its_relation():
-    on_disk = sorted(p.relative_to(sqlrun.SQL_DIR).as_posix() for p in sqlrun.SQL_DIR.rglob("*.sql"))
+    # store/ holds the SQLite catalog and queue as named statements; every other file is a relation.
+    on_disk = sorted(p.relative_to(sqlrun.SQL_DIR).as_posix() for p in sqlrun.SQL_DIR.rglob("*.sql")
+                     if p.parent.name != "store")
     listed = [s.path for s in ALL_STEPS]
     assert sorted(listed) == on_disk
     assert len(set(s.relation for s in ALL_STEPS)) == len(ALL_STEPS)
@@ -95,6 +98,7 @@ def test_the_whole_chain_runs_on_an_empty_run_and_every_file_explains(empty_run)
         con.register("run_kpis", RUN_KPIS_SCHEMA.empty_table())
         lb_values = {"scenario_id": "x", "distribution_id": "fleet-mix-v1", "drop_threshold_pct": 10.0}
         assert sqlrun.explain(con, sqlrun.load(LEADERBOARD_ORDER[0]), lb_values).strip()
+        assert sqlrun.explain(con, sqlrun.load(EXPORT_ORDER[0]), {"distribution_id": "fleet-mix-v1"}).strip()
     finally:
         con.close()
     assert set(result.tables) >= {"vehicle_energy", "fuel_economy", "time_space", "metrics_by_time", "run_summary"}
@@ -117,6 +121,13 @@ def test_a_misspelt_column_in_any_file_fails(tmp_path, empty_run, step):
                 leaderboard(con, RUN_KPIS_SCHEMA.empty_table(), "x", "fleet-mix-v1", sql_dir=broken)
             finally:
                 con.close()
+        elif step in EXPORT_ORDER:
+            con = duckdb.connect()
+            try:
+                compute_kpis(empty_run, con=con)
+                write_trajectory_energy(con, tmp_path / "out.parquet", sql_dir=broken)
+            finally:
+                con.close()
         else:
             compute_kpis(empty_run, sql_dir=broken)
 
@@ -130,11 +141,13 @@ def test_a_realistic_typo_in_a_schema_column_fails(tmp_path, empty_run):
         compute_kpis(empty_run, sql_dir=broken)
 
 
-def test_the_query_version_changes_with_any_file(tmp_path):
+@pytest.mark.parametrize("edited", ["kpi/throughput.sql", "leaderboard/leaderboard.sql",
+                                    "export/trajectory_energy.sql"])
+def test_the_query_version_changes_with_any_file_a_stored_result_depends_on(tmp_path, edited):
     copy = tmp_path / "sql"
     shutil.copytree(sqlrun.SQL_DIR, copy)
     assert "kpi-" + sqlrun.fingerprint(ALL_STEPS, copy) == QUERY_VERSION
-    target = copy / "kpi" / "throughput.sql"
+    target = copy / edited
     target.write_text(target.read_text() + "\n")
     assert "kpi-" + sqlrun.fingerprint(ALL_STEPS, copy) != QUERY_VERSION
 
