@@ -227,7 +227,7 @@ Resources:
       DatabaseName: {Ref: GlueDatabase}
       TableInput:
         Name: run_kpis
-        Description: One row per run and vehicle distribution with the run's KPIs (wavebench.pipeline.handlers.kpi_rows).
+        Description: One row per run and vehicle distribution with the run's KPIs (columns as in wavebench.pipeline.kpi_columns).
         TableType: EXTERNAL_TABLE
         Parameters: {classification: parquet, EXTERNAL: "TRUE"}
         PartitionKeys: *partitions
@@ -243,27 +243,24 @@ Resources:
             - {Name: distribution_id, Type: string}
             - {Name: controller, Type: string}
             - {Name: is_baseline, Type: boolean}
-            - {Name: penetration, Type: double}
             - {Name: engine, Type: string}
             - {Name: submitter, Type: string}
-            - {Name: submitted_at, Type: string}
-            - {Name: energy_version, Type: string}
-            - {Name: query_version, Type: string}
+            - {Name: penetration, Type: double}
             - {Name: fuel_economy_mpg, Type: double}
-            - {Name: local_fuel_economy_mpg, Type: double}
-            - {Name: percent_infeasible, Type: double}
             - {Name: throughput_veh_per_hour, Type: double}
             - {Name: avg_speed_m_per_s, Type: double}
+            - {Name: lane_changes_per_100_veh, Type: double}
+            - {Name: safety_rate_pct, Type: double}
+            - {Name: submitted_at, Type: string}
+            - {Name: local_fuel_economy_mpg, Type: double}
+            - {Name: percent_infeasible, Type: double}
+            - {Name: vehicles_entered, Type: bigint}
             - {Name: distance_weighted_speed_m_per_s, Type: double}
             - {Name: vmt_miles, Type: double}
-            - {Name: safety_rate_pct, Type: double}
             - {Name: worst_safety_value_m, Type: double}
-            - {Name: lane_changes_per_100_veh, Type: double}
             - {Name: vehicles_counted, Type: bigint}
-            - {Name: vehicles_entered, Type: bigint}
-            - {Name: n_rows, Type: bigint}
-            - {Name: n_vehicles, Type: bigint}
-            - {Name: profile_distribution_id, Type: string}
+            - {Name: energy_version, Type: string}
+            - {Name: query_version, Type: string}
 
 Outputs:
   BucketName:

@@ -105,12 +105,13 @@ class Catalog:
         return [self._record(r) for r in rows]
 
     def kpi_rows(self, scenario_id: str, distribution_id: str) -> list[dict]:
-        """KPI rows of done runs of a scenario for one distribution, each with ``is_baseline``
-        (the scenario's current baseline) and ``stale``."""
+        """KPI rows of done runs of a scenario for one distribution (the registry's columns), each
+        with ``is_baseline`` (the scenario's current baseline), ``stale`` and the run's ``params``."""
         out = []
         for r in self._exec("kpi_rows", {"scenario_id": scenario_id, "distribution_id": distribution_id}):
             row = json.loads(r["row"])
             row["is_baseline"] = bool(r["is_baseline"])
+            row["params"] = json.loads(r["metadata"]).get("params") or {}
             row["stale"] = r["energy_version"] != self.energy_version or r["query_version"] != self.query_version
             out.append(row)
         return out

@@ -25,7 +25,7 @@ from wavebench.core.errors import NotFound, Problem, TrajectoryError
 from wavebench.core.scenarios import UnknownScenario, get_scenario
 from wavebench.pipeline import events, keys
 from wavebench.pipeline.deps import Deps
-from wavebench.pipeline.leaderboard import rows_to_table
+from wavebench.pipeline.kpi_columns import rows_to_table, run_kpis_row
 from wavebench.pipeline.records import RunMetadata
 from wavebench.pipeline.trajectories import write_trajectory_energy
 
@@ -195,26 +195,12 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
     return "done"
 
 
-def kpi_rows(run_id: str, metadata, summary: dict, energy_version: str, query_version: str) -> list[dict]:
-    """One ``run_kpis`` row per vehicle distribution of a KPI summary.
-
-    Scalars of the summary are copied to every row; mappings keyed by distribution id (like
-    ``fuel_economy_mpg``) contribute that distribution's value.
-    """
+def kpi_rows(run_id: str, metadata: RunMetadata, summary: dict, energy_version: str,
+             query_version: str) -> list[dict]:
+    """One ``run_kpis`` row per vehicle distribution of a KPI summary (the registry's columns)."""
+    run = {"run_id": run_id, "scenario_id": metadata.scenario_id, "controller": metadata.controller,
+           "penetration": metadata.penetration, "engine": metadata.engine, "submitter": metadata.submitter,
+           "submitted_at": metadata.submitted_at.isoformat(), "is_baseline": metadata.is_baseline,
+           "energy_version": energy_version, "query_version": query_version}
     distributions = sorted((summary.get("fuel_economy_mpg") or {}).keys())
-    rows = []
-    for dist in distributions:
-        row: dict[str, Any] = {
-            "run_id": run_id, "scenario_id": metadata.scenario_id, "distribution_id": dist,
-            "controller": metadata.controller, "penetration": metadata.penetration,
-            "engine": metadata.engine, "submitter": metadata.submitter,
-            "submitted_at": metadata.submitted_at.isoformat(), "is_baseline": metadata.is_baseline,
-            "energy_version": energy_version, "query_version": query_version,
-        }
-        for name, value in summary.items():
-            if (value is None or isinstance(value, bool | int | float | str)) and name not in row:
-                row[name] = value
-            elif isinstance(value, dict) and dist in value and isinstance(value[dist], int | float | None):
-                row[name] = value[dist]
-        rows.append(row)
-    return rows
+    return [run_kpis_row(run, summary, dist) for dist in distributions]

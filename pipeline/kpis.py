@@ -25,13 +25,15 @@ import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from wavebench.core.errors import InvalidInput, Problem, TrajectoryError
+from wavebench.core.errors import Problem, TrajectoryError
 from wavebench.core.scenarios import Scenario
 from wavebench.core.trajectory import SCHEMA
 from wavebench.core.units import METERS_PER_MILE
 from wavebench.energy.duckdb import register as register_energy
 from wavebench.energy.fuel_models import ENERGY_VERSION
 from wavebench.pipeline import sqlrun
+from wavebench.pipeline.kpi_columns import summary_values
+from wavebench.pipeline.leaderboard import LEADERBOARD_ORDER
 from wavebench.pipeline.sqlrun import Step
 from wavebench.pipeline.trajectories import EXPORT_ORDER
 from wavebench.sim.controllers.follower_stopper import FollowerStopperParams
@@ -69,9 +71,6 @@ RUN_ORDER: tuple[Step, ...] = (
     Step("kpi", "run_summary"),
 )
 
-#: The leaderboard layer: reads ``run_kpis`` (stored results of many runs), not one trajectory.
-LEADERBOARD_ORDER: tuple[Step, ...] = (Step("leaderboard", "leaderboard"),)
-
 #: Version of the queries: changes whenever any file a stored result depends on (the run's KPIs,
 #: the leaderboard, the per-sample export), its kind or the order changes.
 QUERY_VERSION: str = "kpi-" + sqlrun.fingerprint(RUN_ORDER + LEADERBOARD_ORDER + EXPORT_ORDER)
@@ -79,15 +78,6 @@ QUERY_VERSION: str = "kpi-" + sqlrun.fingerprint(RUN_ORDER + LEADERBOARD_ORDER +
 #: Relations a page plots or lists, returned in :attr:`KpiResult.tables` (small by construction:
 #: per vehicle, per bin or one row; the per-sample staging relations are left out).
 RESULT_TABLES: tuple[str, ...] = ("run_extent",) + tuple(s.relation for s in RUN_ORDER if s.layer == "kpi")
-
-#: Columns ``run_kpis`` must have for :func:`leaderboard`.
-RUN_KPIS_COLUMNS: tuple[str, ...] = (
-    "run_id", "scenario_id", "distribution_id", "controller", "is_baseline",
-    "fuel_economy_mpg", "throughput_veh_per_hour", "avg_speed_m_per_s",
-)
-
-_FS = FollowerStopperParams()
-
 
 @dataclass(frozen=True)
 class KpiParams:
@@ -115,7 +105,6 @@ class KpiParams:
     speed_bin_m_per_s: float = 1.0  # [m/s] speed histogram bin
     leader_decel_mps2: float = 2.0  # [m/s^2] leader's braking in the safety manoeuvre
     ego_decel_mps2: float = 1.0  # [m/s^2] ego's braking in the safety manoeuvre
-    drop_threshold_pct: float = 10.0  # [%] inflow or speed drop that flags a leaderboard run
     follower_stopper: FollowerStopperParams = field(default_factory=FollowerStopperParams)
     distribution_id: str | None = None  # distribution of the by-time/by-distance profiles; None = first
 
@@ -126,7 +115,7 @@ class KpiParams:
         for name in positive:
             if not _finite(getattr(self, name)) or getattr(self, name) <= 0:
                 raise ValueError(f"KpiParams.{name} must be a finite number > 0, got {getattr(self, name)!r}")
-        for name in ("warmup_s", "min_distance_m", "min_samples", "drop_threshold_pct"):
+        for name in ("warmup_s", "min_distance_m", "min_samples"):
             if not _finite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ValueError(f"KpiParams.{name} must be a finite number >= 0, got {getattr(self, name)!r}")
         for name in ("t_max_s", "x_min_m", "x_max_m"):
@@ -231,40 +220,6 @@ def compute_kpis(parquet_path: Path, scenario: Scenario | None = None, *,
                      timings_s=timings)
 
 
-def leaderboard(con: duckdb.DuckDBPyConnection, run_kpis: pa.Table | duckdb.DuckDBPyRelation,
-                scenario_id: str, distribution_id: str, *, drop_threshold_pct: float = 10.0,
-                sql_dir: Path = sqlrun.SQL_DIR) -> pa.Table:
-    """Rank the runs of one scenario and distribution against the scenario's baseline.
-
-    Args:
-        con: DuckDB connection (``run_kpis`` is registered on it for the query's duration).
-        run_kpis: one row per run and distribution with at least :data:`RUN_KPIS_COLUMNS`; further
-            columns are passed through.
-        scenario_id: scenario to rank.
-        distribution_id: vehicle distribution to rank by.
-        drop_threshold_pct: [%] inflow or speed drop against the baseline that sets the flags.
-
-    Returns:
-        The runs, best mpg first, with ``rank``, ``baseline_run_id``, ``improvement_pct``,
-        ``throughput_change_pct``, ``speed_change_pct``, ``inflow_drop`` and ``speed_drop``.
-
-    Raises:
-        InvalidInput: ``run_kpis`` lacks a required column.
-    """
-    columns = run_kpis.column_names if isinstance(run_kpis, pa.Table) else list(run_kpis.columns)
-    missing = [c for c in RUN_KPIS_COLUMNS if c not in columns]
-    if missing:
-        raise InvalidInput("run_kpis lacks columns needed for the leaderboard",
-                           [Problem(f"missing column {c!r}", column=c) for c in missing])
-    con.register("run_kpis", run_kpis)
-    try:
-        values = {"scenario_id": scenario_id, "distribution_id": distribution_id,
-                  "drop_threshold_pct": float(drop_threshold_pct)}
-        return sqlrun.select(con, sqlrun.load(LEADERBOARD_ORDER[0], sql_dir), values)
-    finally:
-        con.unregister("run_kpis")
-
-
 def _finite(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
@@ -301,35 +256,14 @@ def _resolve(con: duckdb.DuckDBPyConnection, params: KpiParams, values: dict[str
     return resolved
 
 
-def _scalar(value: Any) -> Any:
-    """JSON-friendly: NaN and infinities become None."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def _summary(tables: dict[str, pa.Table], values: dict[str, Any], scenario: Scenario | None,
              query_version: str, energy_version: str) -> dict[str, Any]:
-    rows = tables["run_summary"].to_pylist()
-    one = {name: (tables[name].to_pylist() or [{}])[0] for name in
-           ("run_extent", "throughput", "network_speed", "safety", "lane_changes")}
-    per_distribution = {key: {r["distribution_id"]: _scalar(r[key]) for r in rows}
-                        for key in ("fuel_economy_mpg", "local_fuel_economy_mpg", "percent_infeasible")}
-    counted = [r["vehicles_counted"] for r in rows]
+    extent = (tables["run_extent"].to_pylist() or [{}])[0]
     return {
         "scenario_id": scenario.id if scenario else None,
-        **per_distribution,
-        "vehicles_counted": max(counted) if counted else 0,
-        "throughput_veh_per_hour": _scalar(one["throughput"].get("throughput_veh_per_hour")),
-        "vehicles_entered": one["throughput"].get("vehicles_entered"),
-        "avg_speed_m_per_s": _scalar(one["network_speed"].get("avg_speed_m_per_s")),
-        "distance_weighted_speed_m_per_s": _scalar(one["network_speed"].get("distance_weighted_speed_m_per_s")),
-        "vmt_miles": _scalar(one["network_speed"].get("vmt_miles")),
-        "safety_rate_pct": _scalar(one["safety"].get("safety_rate_pct")),
-        "worst_safety_value_m": _scalar(one["safety"].get("worst_safety_value_m")),
-        "lane_changes_per_100_veh": _scalar(one["lane_changes"].get("lane_changes_per_100_veh")),
-        "n_rows": one["run_extent"].get("n_rows", 0),
-        "n_vehicles": one["run_extent"].get("n_vehicles", 0),
+        **summary_values(tables["run_summary"].to_pylist()),
+        "n_rows": extent.get("n_rows", 0),
+        "n_vehicles": extent.get("n_vehicles", 0),
         "window": {"warmup_s": values["warmup_s"], "t_max_s": values["t_max_s"],
                    "x_min_m": values["x_min_m"], "x_max_m": values["x_max_m"], "dt_s": values["dt_s"]},
         "profile_distribution_id": values["distribution_id"],

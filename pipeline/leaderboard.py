@@ -1,67 +1,90 @@
-"""Leaderboard rows from the catalog's KPI rows, ranked by the leaderboard query of ``wavebench.pipeline.kpis``."""
+"""The leaderboard, assembled in one place: catalog rows -> ranked rows -> the answer a page reads.
+
+The ranking and the comparison with the baseline are the query ``sql/leaderboard/leaderboard.sql``
+over the ``run_kpis`` relation (:data:`wavebench.pipeline.kpi_columns.RUN_KPIS_SCHEMA`), built
+from the catalog's rows of one scenario and distribution. The web app, the paper study and the
+benchmarks all rank through :func:`rank` (rows in memory) or :func:`leaderboard` (from the catalog).
+"""
 
 from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
 
 import duckdb
 import pyarrow as pa
 
-from wavebench.pipeline.kpis import leaderboard
+from wavebench.core.errors import InvalidInput, Problem
+from wavebench.pipeline import sqlrun
+from wavebench.pipeline.kpi_columns import COLUMNS, rows_to_table
+from wavebench.pipeline.sqlrun import Step
 
-#: Columns every ``run_kpis`` table has, with their types: the leaderboard query needs them even
-#: when a KPI could not be computed (throughput on a ring), and the ``run_kpis`` Glue table of
-#: ``infra/template.yaml`` declares exactly these. Further summary scalars are appended, typed
-#: from their values.
-BASE_COLUMNS: dict[str, pa.DataType] = {
-    "run_id": pa.string(), "scenario_id": pa.string(), "distribution_id": pa.string(),
-    "controller": pa.string(), "is_baseline": pa.bool_(), "penetration": pa.float64(),
-    "engine": pa.string(), "submitter": pa.string(), "submitted_at": pa.string(),
-    "energy_version": pa.string(), "query_version": pa.string(),
-    "fuel_economy_mpg": pa.float64(), "local_fuel_economy_mpg": pa.float64(),
-    "percent_infeasible": pa.float64(), "throughput_veh_per_hour": pa.float64(),
-    "avg_speed_m_per_s": pa.float64(), "distance_weighted_speed_m_per_s": pa.float64(),
-    "vmt_miles": pa.float64(), "safety_rate_pct": pa.float64(), "worst_safety_value_m": pa.float64(),
-    "lane_changes_per_100_veh": pa.float64(), "vehicles_counted": pa.int64(), "vehicles_entered": pa.int64(),
-    "n_rows": pa.int64(), "n_vehicles": pa.int64(), "profile_distribution_id": pa.string(),
-}
+#: The leaderboard layer: reads ``run_kpis`` (stored results of many runs), not one trajectory.
+LEADERBOARD_ORDER: tuple[Step, ...] = (Step("leaderboard", "leaderboard"),)
 
+#: [%] a drop of inflow or network speed against the baseline larger than this flags a run: it
+#: bought fuel with mobility (the seed paper's 10 %). The query, the JSON and the page's legend
+#: all take it from here.
+DROP_THRESHOLD_PCT = 10.0
 
-def rows_to_table(rows: list[dict]) -> pa.Table:
-    """``run_kpis`` rows as an Arrow table; numbers as float64 so a column of None stays numeric."""
-    names = list(BASE_COLUMNS) + sorted({k for r in rows for k in r} - set(BASE_COLUMNS))
-    columns = {}
-    for name in names:
-        values = [r.get(name) for r in rows]
-        kind = BASE_COLUMNS.get(name)
-        if kind is None:
-            present = [v for v in values if v is not None]
-            if all(isinstance(v, bool) for v in present) and present:
-                kind = pa.bool_()
-            elif present and all(isinstance(v, int) and not isinstance(v, bool) for v in present):
-                kind = pa.int64()
-            elif all(isinstance(v, int | float) and not isinstance(v, bool) for v in present):
-                kind = pa.float64()
-            else:
-                kind, values = pa.string(), [None if v is None else str(v) for v in values]
-        columns[name] = pa.array(values, type=kind)
-    return pa.table(columns)
+#: The columns the leaderboard query reads (its header's Inputs); further columns pass through.
+QUERY_INPUTS: tuple[str, ...] = (
+    "run_id", "scenario_id", "distribution_id", "controller", "is_baseline",
+    "fuel_economy_mpg", "throughput_veh_per_hour", "avg_speed_m_per_s",
+)
 
 
-def run_kpis_table(catalog, scenario_id: str, distribution_id: str) -> pa.Table:
-    """The ``run_kpis`` relation (one row per done run) of one scenario and distribution."""
-    return rows_to_table(catalog.kpi_rows(scenario_id, distribution_id))
+def rank(con: duckdb.DuckDBPyConnection, run_kpis: pa.Table | duckdb.DuckDBPyRelation, scenario_id: str,
+         distribution_id: str, *,
+         drop_threshold_pct: float = DROP_THRESHOLD_PCT, sql_dir: Path = sqlrun.SQL_DIR) -> pa.Table:
+    """Rank the runs of one scenario and distribution against the scenario's baseline.
+
+    Args:
+        con: DuckDB connection (``run_kpis`` is registered on it for the query's duration).
+        run_kpis: rows with at least :data:`QUERY_INPUTS`, usually in
+            :data:`wavebench.pipeline.kpi_columns.RUN_KPIS_SCHEMA` (build them with
+            :func:`wavebench.pipeline.kpi_columns.rows_to_table`).
+        scenario_id: scenario to rank.
+        distribution_id: vehicle distribution to rank by.
+        drop_threshold_pct: [%] inflow or speed drop against the baseline that sets the flags.
+        sql_dir: folder holding the queries (tests point it at modified copies).
+
+    Returns:
+        The runs, best mpg first: every ``run_kpis`` column and the leaderboard's own
+        (:data:`wavebench.pipeline.kpi_columns.LEADERBOARD_COLUMNS`).
+
+    Raises:
+        InvalidInput: ``run_kpis`` lacks a column the query reads.
+    """
+    columns = run_kpis.column_names if isinstance(run_kpis, pa.Table) else list(run_kpis.columns)
+    missing = [c for c in QUERY_INPUTS if c not in columns]
+    if missing:
+        raise InvalidInput("run_kpis lacks columns needed for the leaderboard",
+                           [Problem(f"missing column {c!r}", column=c) for c in missing])
+    con.register("run_kpis", run_kpis)
+    try:
+        values = {"scenario_id": scenario_id, "distribution_id": distribution_id,
+                  "drop_threshold_pct": float(drop_threshold_pct)}
+        return sqlrun.select(con, sqlrun.load(LEADERBOARD_ORDER[0], sql_dir), values)
+    finally:
+        con.unregister("run_kpis")
 
 
-def leaderboard_rows(catalog, scenario_id: str, distribution_id: str) -> list[dict]:
-    """Ranked leaderboard rows as dicts, each with ``stale`` from the catalog."""
+def leaderboard(catalog, scenario_id: str, distribution_id: str, *,
+                drop_threshold_pct: float = DROP_THRESHOLD_PCT) -> list[dict[str, Any]]:
+    """Ranked rows of the done runs of a scenario, as dicts.
 
-    table = run_kpis_table(catalog, scenario_id, distribution_id)
-    stale = dict(zip(table.column("run_id").to_pylist(), table.column("stale").to_pylist(), strict=True)) \
-        if "stale" in table.column_names else {}
+    Each row holds the registry's columns, the run's controller ``params`` and ``stale``
+    (computed with older energy or query versions), all from one catalog query.
+    """
+    stored = catalog.kpi_rows(scenario_id, distribution_id)
+    extra = {r["run_id"]: {"params": r.get("params") or {}, "stale": bool(r.get("stale"))} for r in stored}
     con = duckdb.connect()
     try:
-        out = leaderboard(con, table, scenario_id, distribution_id).to_pylist()
+        ranked = rank(con, rows_to_table(stored), scenario_id, distribution_id,
+                      drop_threshold_pct=drop_threshold_pct).to_pylist()
     finally:
         con.close()
-    for row in out:
-        row.setdefault("stale", stale.get(row.get("run_id"), False))
-    return out
+    names = [c.name for c in COLUMNS]
+    return [{**{n: row.get(n) for n in names}, **extra.get(row["run_id"], {"params": {}, "stale": False})}
+            for row in ranked]

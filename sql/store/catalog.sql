@@ -22,7 +22,7 @@ CREATE INDEX IF NOT EXISTS runs_scenario ON runs (scenario_id, created_at);
 CREATE TABLE IF NOT EXISTS run_kpis (
     run_id          TEXT NOT NULL,
     distribution_id TEXT NOT NULL,
-    row             TEXT NOT NULL,    -- JSON of one run_kpis row
+    row             TEXT NOT NULL,    -- JSON of one run_kpis row: the columns of wavebench.pipeline.kpi_columns
     PRIMARY KEY (run_id, distribution_id)
 );
 CREATE TABLE IF NOT EXISTS baselines (
@@ -60,7 +60,7 @@ ORDER BY r.created_at DESC, r.run_id DESC
 LIMIT :limit;
 
 -- name: kpi_rows
-SELECT k.row, r.energy_version, r.query_version, (b.run_id IS NOT NULL) AS is_baseline
+SELECT k.row, r.metadata, r.energy_version, r.query_version, (b.run_id IS NOT NULL) AS is_baseline
 FROM run_kpis k
 JOIN runs r ON r.run_id = k.run_id
 LEFT JOIN baselines b ON b.scenario_id = r.scenario_id AND b.run_id = r.run_id

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from wavebench.pipeline import keys
-from wavebench.pipeline.leaderboard import BASE_COLUMNS
+from wavebench.pipeline.kpi_columns import RUN_KPI_COLUMNS
 from wavebench.pipeline.trajectories import TRAJECTORY_ENERGY_SCHEMA
 
 TEMPLATE = Path(__file__).resolve().parents[2] / "infra" / "template.yaml"
@@ -100,7 +100,7 @@ def test_iam_is_least_privilege() -> None:
 
 @pytest.mark.parametrize(("table", "schema"), [
     ("TrajectoriesTable", {f.name: f.type for f in TRAJECTORY_ENERGY_SCHEMA}),
-    ("RunKpisTable", BASE_COLUMNS),
+    ("RunKpisTable", {c.name: c.arrow_type for c in RUN_KPI_COLUMNS}),
 ])
 def test_glue_tables_match_the_parquet_layout(table: str, schema: dict) -> None:
     table_input = load_template()["Resources"][table]["Properties"]["TableInput"]

@@ -7,7 +7,7 @@ import pyarrow as pa
 import pytest
 
 from wavebench.core.errors import InvalidInput
-from wavebench.pipeline.kpis import leaderboard
+from wavebench.pipeline.leaderboard import rank as leaderboard
 
 
 def run_kpis(rows: list[tuple]) -> pa.Table:

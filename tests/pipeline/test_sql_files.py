@@ -16,14 +16,9 @@ from wavebench.core.scenarios import SCENARIOS
 from wavebench.core.trajectory import DENOISED_ACCEL_PREFERENCE, SCHEMA
 from wavebench.energy.duckdb import register as register_energy
 from wavebench.pipeline import sqlrun
-from wavebench.pipeline.kpis import (
-    LEADERBOARD_ORDER,
-    QUERY_VERSION,
-    RUN_ORDER,
-    KpiParams,
-    compute_kpis,
-    leaderboard,
-)
+from wavebench.pipeline.kpis import QUERY_VERSION, RUN_ORDER, KpiParams, compute_kpis
+from wavebench.pipeline.leaderboard import LEADERBOARD_ORDER
+from wavebench.pipeline.leaderboard import rank as leaderboard
 from wavebench.pipeline.trajectories import EXPORT_ORDER, write_trajectory_energy
 
 ALL_STEPS = RUN_ORDER + LEADERBOARD_ORDER + EXPORT_ORDER

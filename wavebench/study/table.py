@@ -23,8 +23,8 @@ import duckdb
 import pandas as pd
 
 from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
-from wavebench.pipeline.kpis import leaderboard
-from wavebench.pipeline.leaderboard import rows_to_table
+from wavebench.pipeline.kpi_columns import rows_to_table
+from wavebench.pipeline.leaderboard import rank
 from wavebench.study.manifest import Entry
 
 #: Columns of ``table.csv``, in order.
@@ -79,7 +79,7 @@ def build_table(entries: Sequence[Entry], distribution_id: str = DEFAULT_DISTRIB
         raise ValueError("a study table has at most one baseline run")
     con = duckdb.connect()
     try:
-        ranked = leaderboard(con, rows_to_table(_run_kpis_rows(entries, distribution_id)), scenarios.pop(),
+        ranked = rank(con, rows_to_table(_run_kpis_rows(entries, distribution_id)), scenarios.pop(),
                              distribution_id).to_pylist()
     finally:
         con.close()
