@@ -53,6 +53,7 @@ sys.path.insert(0, str(ROOT / "tests" / "web"))  # the synthetic trajectories of
 from trajectories import road_wave, write  # noqa: E402
 
 from wavebench.energy.distributions import DISTRIBUTIONS  # noqa: E402
+from wavebench.web.paths import API_PREFIX  # noqa: E402
 from wavebench.web.settings import WebSettings  # noqa: E402
 
 SCENARIO = "highway-1lane-v1"
@@ -201,7 +202,7 @@ def page_data_bytes(url: str, run_id: str, baseline_id: str) -> dict[str, tuple[
                          "/plots/regions"):
                 if who == "baseline" and name in ("", "/plots/histograms"):
                     continue  # the page shows the baseline's diagrams, not its KPI table or histograms
-                response = client.get(f"/api/runs/{rid}{name}")
+                response = client.get(f"{API_PREFIX}/runs/{rid}{name}")
                 response.raise_for_status()
                 sizes[f"{who}{name or ' json'}"] = (len(response.content), response.num_bytes_downloaded)
     return sizes
@@ -252,7 +253,7 @@ def main() -> None:
         hogs: list[subprocess.Popen] = []
         proc, url = start_server(data_dir, workers=args.workers)
         try:
-            board = f"{url}/api/leaderboard/{SCENARIO}"
+            board = f"{url}{API_PREFIX}/leaderboard/{SCENARIO}"
             first = httpx.get(board, headers=gzip, timeout=60)  # renders the leaderboard once
             first.raise_for_status()
             rows = len(first.json()["rows"])
@@ -277,7 +278,7 @@ def main() -> None:
         # baseline the fast path is measured against, in the same run.
         proc, url = start_server(data_dir, fast_reads=False, workers=args.workers)
         try:
-            routed = {"JSON gzip, routes": (f"{url}/api/leaderboard/{SCENARIO}", gzip),
+            routed = {"JSON gzip, routes": (f"{url}{API_PREFIX}/leaderboard/{SCENARIO}", gzip),
                       "page, routes": (f"{url}/leaderboard/{SCENARIO}", gzip)}
             warm(routed, args.workers)
             for label, (target, headers) in routed.items():

@@ -152,18 +152,6 @@ _RELATIONS: dict[str, tuple[str, Callable[[], list[tuple[Any, ...]]]]] = {
 }
 
 
-def models_table() -> pa.Table:
-    """``energy_models``: one row per registered energy model, in display order."""
-    return pa.Table.from_pylist([dict(zip(("model_id", "title", "fuel", "mass_kg"), r, strict=True))
-                                 for r in _model_rows()])
-
-
-def distributions_table() -> pa.Table:
-    """``energy_distributions``: one row per registered distribution, ``fleet-mix-v1`` first."""
-    return pa.Table.from_pylist([dict(zip(("distribution_id", "title"), r, strict=True))
-                                 for r in _distribution_rows()])
-
-
 def register(con: duckdb.DuckDBPyConnection) -> None:
     """Add the energy SQL functions and relations to ``con``; idempotent.
 

@@ -11,26 +11,23 @@ and why ``reprocess`` needs no re-upload.
 
 from __future__ import annotations
 
-import tempfile
 import threading
 import time
-from pathlib import Path
 from typing import BinaryIO
 
 import pyarrow as pa
 
-from wavebench.core.errors import InvalidInput, NotFound, PayloadTooLarge
+from wavebench.core.errors import InvalidInput, NotFound
 from wavebench.core.scenarios import SCENARIOS
 from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
 from wavebench.pipeline import keys
+from wavebench.pipeline import leaderboard as ranking
 from wavebench.pipeline.factories import build_parts
-from wavebench.pipeline.leaderboard import leaderboard_rows
 from wavebench.pipeline.records import RunMetadata, RunRecord, new_run_id
 from wavebench.pipeline.reprocess import reprocess_runs
 from wavebench.pipeline.settings import PipelineSettings
+from wavebench.pipeline.spool import Spool
 from wavebench.pipeline.worker import Worker
-
-_CHUNK = 1 << 20  # [bytes] copy buffer for streamed uploads
 
 
 class Pipeline:
@@ -50,12 +47,21 @@ class Pipeline:
 
     # --- submission -------------------------------------------------------------------------
 
-    def submit(self, fileobj: BinaryIO, metadata: RunMetadata, *, max_bytes: int | None = None) -> RunRecord:
-        """Store a raw trajectory and its metadata, record the run as queued, and return it.
+    def spool(self, max_bytes: int | None = None) -> Spool:
+        """An empty spool file for one upload, in ``<data_dir>/spool``; close it when done.
 
-        The body is streamed to a spool file first so an over-long or broken upload stores
-        nothing; then metadata.json, the queued status and the trajectory object are written, in
-        that order, and the trajectory's ObjectCreated event queues the processing.
+        Whoever receives an upload writes it here once (the web layer from the request body,
+        :meth:`submit` from a stream); :meth:`submit_spool` then stores that very file.
+
+        Args:
+            max_bytes: [bytes] upload limit the spool enforces; defaults to
+                ``settings.max_upload_bytes``.
+        """
+        limit = self.settings.max_upload_bytes if max_bytes is None else max_bytes
+        return Spool(self.settings.data_dir / "spool", limit)
+
+    def submit(self, fileobj: BinaryIO, metadata: RunMetadata, *, max_bytes: int | None = None) -> RunRecord:
+        """Spool a stream once (:meth:`spool`) and submit it (:meth:`submit_spool`).
 
         Args:
             fileobj: readable binary stream of the trajectory (any format the readers accept).
@@ -66,29 +72,39 @@ class Pipeline:
             PayloadTooLarge: the body exceeds the limit (nothing stored).
             InvalidInput: the body is empty.
         """
-        limit = self.settings.max_upload_bytes if max_bytes is None else max_bytes
+        with self.spool(max_bytes) as spool:
+            spool.fill(fileobj)
+            return self.submit_spool(spool, metadata)
+
+    def submit_spool(self, spool: Spool, metadata: RunMetadata) -> RunRecord:
+        """Store a spooled trajectory and its metadata, record the run as queued, and return it.
+
+        The spool holds the whole upload, already held to its limit while it was written, so an
+        over-long or broken upload never gets here and stores nothing. metadata.json, the queued
+        status and the trajectory object (the spool file itself) are written, in that order, and
+        the trajectory's ObjectCreated event queues the processing; a failure on the way removes
+        what was written. The caller still owns (and closes) the spool.
+
+        Args:
+            spool: the upload, from :meth:`spool`.
+            metadata: what the submitter says about the run.
+
+        Raises:
+            InvalidInput: the spool is empty.
+        """
+        if spool.size == 0:
+            raise InvalidInput("the uploaded trajectory is empty")
+        spool.flush()
         run_id = new_run_id()
-        spool_dir = self.settings.data_dir / "spool"
-        spool_dir.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=spool_dir, prefix="upload-", delete=True) as spool:
-            size = 0
-            while chunk := fileobj.read(_CHUNK):
-                size += len(chunk)
-                if size > limit:
-                    raise PayloadTooLarge(f"upload exceeds the limit of {limit} bytes")
-                spool.write(chunk)
-            if size == 0:
-                raise InvalidInput("the uploaded trajectory is empty")
-            spool.flush()
-            layout = keys.RunKeys(metadata.scenario_id, run_id)
-            traj_key = layout.trajectory(metadata.filename)
-            self.store.put_bytes(layout.metadata, metadata.model_dump_json(indent=2).encode())
-            try:
-                record = self.deps.states.write_queued(run_id, metadata)
-                self.store.put_file(traj_key, Path(spool.name))
-            except BaseException:
-                self._purge(layout, run_id)
-                raise
+        layout = keys.RunKeys(metadata.scenario_id, run_id)
+        traj_key = layout.trajectory(metadata.filename)
+        self.store.put_bytes(layout.metadata, metadata.model_dump_json(indent=2).encode())
+        try:
+            record = self.deps.states.write_queued(run_id, metadata)
+            self.store.put_file(traj_key, spool.path)
+        except BaseException:
+            self._purge(layout, run_id)
+            raise
         return record
 
     # --- reads ------------------------------------------------------------------------------
@@ -108,13 +124,9 @@ class Pipeline:
         return self.catalog.list(scenario_id=scenario_id, status=status, limit=limit)
 
     def leaderboard(self, scenario_id: str, distribution_id: str = DEFAULT_DISTRIBUTION) -> list[dict]:
-        """Ranked rows of done runs of a scenario (``wavebench.pipeline.kpis.leaderboard``), as dicts.
-
-        Each row also carries ``stale`` (results made with older energy/query versions).
-        """
-
+        """Ranked rows of done runs of a scenario (:func:`wavebench.pipeline.leaderboard.leaderboard`)."""
         self.deps.states.sync_all()
-        return leaderboard_rows(self.catalog, scenario_id, distribution_id)
+        return ranking.leaderboard(self.catalog, scenario_id, distribution_id)
 
     def baseline(self, scenario_id: str) -> RunRecord | None:
         """The scenario's current baseline run, or None."""

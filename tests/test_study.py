@@ -22,6 +22,7 @@ from wavebench.cli import app
 from wavebench.study.manifest import Manifest
 from wavebench.study.plan import RunSpec, paper_plan, resolve_duration
 from wavebench.study.table import VOLATILE_COLUMNS
+from wavebench.web.paths import API_PREFIX
 
 SCENARIO = "ring-22-v1"
 DURATION = 360.0  # [s] warm-up 300 s + 60 s measured
@@ -87,28 +88,28 @@ def test_study_runs_end_to_end_over_http(server, http_study):
 
     # The server ranks the same runs; the study's baseline became the fresh server's baseline, so
     # the leaderboard's improvements are the study table's.
-    board = httpx.get(f"{url}/api/leaderboard/{SCENARIO}", timeout=30).json()
+    board = httpx.get(f"{url}{API_PREFIX}/leaderboard/{SCENARIO}", timeout=30).json()
     ranked = {row["run_id"]: row for row in board["rows"]}
     assert set(table["run_id"]) <= set(ranked) | {board["baseline"]["run_id"]}
     assert board["baseline"]["run_id"] == table.loc[table["is_baseline"], "run_id"].item()
-    mpgs = [row["fleet_mpg"] for row in board["rows"]]
+    mpgs = [row["fuel_economy_mpg"] for row in board["rows"]]
     assert mpgs == sorted(mpgs, reverse=True)
     for _, row in table[~table["is_baseline"]].iterrows():
         assert ranked[row["run_id"]]["improvement_pct"] == pytest.approx(row["improvement_pct"], rel=1e-9)
-        assert ranked[row["run_id"]]["throughput_flag"] == row["inflow_drop"]
-        assert ranked[row["run_id"]]["speed_flag"] == row["speed_drop"]
+        assert bool(ranked[row["run_id"]]["inflow_drop"]) == row["inflow_drop"]  # null: no throughput on a ring
+        assert bool(ranked[row["run_id"]]["speed_drop"]) == row["speed_drop"]
 
 
 def test_second_invocation_redoes_nothing(server, http_study):
     url, token = server
     out, _ = http_study
-    before = httpx.get(f"{url}/api/runs", params={"scenario": SCENARIO}, timeout=30).json()
+    before = httpx.get(f"{url}{API_PREFIX}/runs", params={"scenario": SCENARIO}, timeout=30).json()
     first = pd.read_csv(out / "table.csv")
     result = _cli(*SWEEP, "--url", url, "--token", token, "--out", str(out), "--json")
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
     assert (report["simulated"], report["submitted"], report["reused"], report["done"]) == (0, 0, 5, 5)
-    after = httpx.get(f"{url}/api/runs", params={"scenario": SCENARIO}, timeout=30).json()
+    after = httpx.get(f"{url}{API_PREFIX}/runs", params={"scenario": SCENARIO}, timeout=30).json()
     assert len(after) == len(before)
     pd.testing.assert_frame_equal(pd.read_csv(out / "table.csv"), first)
     manifest = Manifest.load(out)

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import httpx
 
+from wavebench.web.paths import API_PREFIX
+
 #: Run statuses after which a run changes no more.
 FINAL = ("done", "rejected", "failed")
 
@@ -74,12 +76,13 @@ class Client:
         return response.json()
 
     def get(self, path: str, **params):
-        """``GET path`` as JSON; raises :class:`ApiError` on an error answer."""
+        """``GET path`` (from the server's root, e.g. ``f"{API_PREFIX}/scenarios"``) as JSON; raises
+        :class:`ApiError` on an error answer."""
         return self._json(self._http.get(path, params=params or None))
 
     def upload(self, path: Path, query: list[tuple[str, str]],
                on_chunk: Callable[[int], None] | None = None) -> dict:
-        """Stream ``path`` as the body of ``POST /api/runs``; returns the 202 answer.
+        """Stream ``path`` as the body of ``POST /api/v1/runs``; returns the 202 answer.
 
         Args:
             path: the trajectory file.
@@ -94,7 +97,7 @@ class Client:
                         on_chunk(len(chunk))
                     yield chunk
 
-        response = self._http.post("/api/runs", params=query, content=body(),
+        response = self._http.post(f"{API_PREFIX}/runs", params=query, content=body(),
                                    headers={"Content-Type": "application/octet-stream",
                                             "Content-Length": str(path.stat().st_size)})
         if response.status_code != 202:
@@ -103,14 +106,14 @@ class Client:
 
     def run(self, run_id: str) -> dict | None:
         """The run's status and KPIs, or None when the server has no such run."""
-        response = self._http.get(f"/api/runs/{run_id}")
+        response = self._http.get(f"{API_PREFIX}/runs/{run_id}")
         return None if response.status_code == 404 else self._json(response)
 
     def wait(self, run_id: str, timeout_s: float, poll_s: float = 0.5) -> dict:
         """Poll the run until its status is final or ``timeout_s`` [s] passed; returns the run."""
         deadline = time.monotonic() + timeout_s
         while True:
-            run = self.get(f"/api/runs/{run_id}")
+            run = self.get(f"{API_PREFIX}/runs/{run_id}")
             if run.get("status") in FINAL or time.monotonic() >= deadline:
                 return run
             time.sleep(poll_s)  # the API has no push channel; polling is its protocol

@@ -18,9 +18,6 @@ from wavebench.core.scenarios import get_scenario
 from wavebench.sim.run import simulate
 from wavebench.web.auth import TokenStore
 
-#: Scenario of the demo: the seed paper's case.
-DEMO_SCENARIO = "i210-5lane-v1"
-
 #: [s] measured time after the warm-up in the quick variant (the full demo uses the scenario's).
 QUICK_HORIZON_S = 180.0
 

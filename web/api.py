@@ -10,17 +10,18 @@ asynchronously first, and the leaderboard, which answers from its cache on the e
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, Query, Request, Response
+from fastapi import APIRouter, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 
 from wavebench.core.errors import InvalidInput
 from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
 from wavebench.pipeline.service import Pipeline
 from wavebench.web import plots, views
-from wavebench.web.auth import Principal, require_admin, require_submitter
 from wavebench.web.cache import RenderCache
 from wavebench.web.conditional import cached_response
+from wavebench.web.deps import Admin, LeaderboardCacheDep, PipelineDep, SettingsDep, Submitter
 from wavebench.web.fastpath import PASS, CachedRead
+from wavebench.web.paths import API_PREFIX
 from wavebench.web.schemas import (
     Accepted,
     Comparison,
@@ -42,31 +43,27 @@ _NOT_FOUND = {404: {"model": ErrorResponse, "description": "no such run"}}
 MAX_COMPARED = 6
 
 
-def _pipeline(request: Request) -> Pipeline:
-    return request.app.state.pipeline
-
-
 def create_router() -> APIRouter:
-    """The ``/api`` routes and ``/healthz``."""
+    """``/healthz`` and the JSON routes, all under :data:`wavebench.web.paths.API_PREFIX`."""
     router = APIRouter()
 
     @router.get("/healthz", tags=["service"], summary="Liveness check")
     async def healthz() -> dict[str, str]:  # on the event loop: alive even when the thread pool is busy
         return {"status": "ok"}
 
-    @router.get("/api/leaderboard/{scenario_id}", tags=["leaderboard"], response_model=Leaderboard,
-                responses={304: {"description": "unchanged since the ETag sent in If-None-Match"},
-                           404: {"model": ErrorResponse, "description": "unknown scenario or distribution"}},
-                summary="The ranked runs of a scenario under a vehicle distribution")
-    async def leaderboard(request: Request, scenario_id: str,
+    api = APIRouter(prefix=API_PREFIX)
+
+    @api.get("/leaderboard/{scenario_id}", tags=["leaderboard"], response_model=Leaderboard,
+             responses={304: {"description": "unchanged since the ETag sent in If-None-Match"},
+                        404: {"model": ErrorResponse, "description": "unknown scenario or distribution"}},
+             summary="The ranked runs of a scenario under a vehicle distribution")
+    async def leaderboard(request: Request, pipeline: PipelineDep, cache: LeaderboardCacheDep, scenario_id: str,
                           distribution: str = Query(DEFAULT_DISTRIBUTION, description="vehicle distribution id")
                           ) -> Response:
         # Registered first after /healthz: routes are matched in order, and this is the most read.
         # A hit is answered on the event loop: the revision check costs microseconds on a local
         # store, and a thread hand-off would cost more than the answer. Remote stores are
         # synchronised first (store listings) and misses render (~0.3 s), both in a thread.
-        pipeline = _pipeline(request)
-        cache = request.app.state.leaderboards
         key = _leaderboard_key(scenario_id, distribution)
         if pipeline.store.remote:
             revision = await run_in_threadpool(views.revision, pipeline)
@@ -79,18 +76,18 @@ def create_router() -> APIRouter:
         rendered = cache.peek(key, revision, render) or await run_in_threadpool(cache.get, key, revision, render)
         return cached_response(request, rendered)
 
-    @router.get("/api/scenarios", tags=["scenarios"], response_model=list[ScenarioView],
-                summary="Standard scenarios, each with its baseline and number of runs")
-    def scenarios(request: Request) -> list[ScenarioView]:
-        return views.scenarios(_pipeline(request))
+    @api.get("/scenarios", tags=["scenarios"], response_model=list[ScenarioView],
+             summary="Standard scenarios, each with its baseline and number of runs")
+    def scenarios(pipeline: PipelineDep) -> list[ScenarioView]:
+        return views.scenarios(pipeline)
 
-    @router.get("/api/distributions", tags=["scenarios"], response_model=list[DistributionView],
-                summary="Vehicle distributions a leaderboard can be ranked under")
+    @api.get("/distributions", tags=["scenarios"], response_model=list[DistributionView],
+             summary="Vehicle distributions a leaderboard can be ranked under")
     def distributions() -> list[DistributionView]:
         return views.distributions()
 
-    @router.post(
-        "/api/runs", status_code=202, tags=["runs"], response_model=Accepted,
+    @api.post(
+        "/runs", status_code=202, tags=["runs"], response_model=Accepted,
         responses={**_AUTH, 403: {"model": ErrorResponse, "description": "a baseline needs an admin token"},
                    413: {"model": ErrorResponse, "description": "the file is over the size limit"}},
         summary="Upload a trajectory with its metadata",
@@ -102,61 +99,60 @@ def create_router() -> APIRouter:
             "to the store; the run is queued and processed in the background: follow `status_url`."
         ),
     )
-    async def submit(request: Request, response: Response,
-                     principal: Principal = Depends(require_submitter)) -> Accepted:
-        pipeline = _pipeline(request)
-        limit = request.app.state.settings.max_upload_bytes
-        upload = await receive(request, limit)
+    async def submit(request: Request, response: Response, pipeline: PipelineDep, settings: SettingsDep,
+                     principal: Submitter) -> Accepted:
+        upload = await receive(request, pipeline, settings.max_upload_bytes)
         try:
             metadata = metadata_from_fields(upload.fields, upload.filename, principal)
-            record = await run_in_threadpool(pipeline.submit, upload.file, metadata, max_bytes=limit)
+            record = await run_in_threadpool(pipeline.submit_spool, upload.spool, metadata)
         finally:
             upload.close()
-        status_url = f"/api/runs/{record.run_id}"
+        status_url = f"{API_PREFIX}/runs/{record.run_id}"
         response.headers["Location"] = status_url
         return Accepted(run_id=record.run_id, status=record.status, status_url=status_url,
                         run_url=f"/runs/{record.run_id}")
 
-    @router.get("/api/runs", tags=["runs"], response_model=list[RunBrief], summary="Runs, newest first")
-    def list_runs(request: Request, scenario: str | None = None, status: str | None = None,
+    @api.get("/runs", tags=["runs"], response_model=list[RunBrief], summary="Runs, newest first")
+    def list_runs(pipeline: PipelineDep, scenario: str | None = None, status: str | None = None,
                   limit: int = Query(200, ge=1, le=5000)) -> list[RunBrief]:
-        records = _pipeline(request).list_runs(scenario_id=scenario, status=status, limit=limit)
+        records = pipeline.list_runs(scenario_id=scenario, status=status, limit=limit)
         return [views.brief(r) for r in records]
 
-    @router.get("/api/runs/{run_id}", tags=["runs"], response_model=RunView, responses=_NOT_FOUND,
-                summary="A run's status (queued, processing, done, rejected with reasons) and KPIs")
-    def get_run(request: Request, run_id: str) -> RunView:
-        return views.run(_pipeline(request), run_id)
+    @api.get("/runs/{run_id}", tags=["runs"], response_model=RunView, responses=_NOT_FOUND,
+             summary="A run's status (queued, processing, done, rejected with reasons) and KPIs")
+    def get_run(pipeline: PipelineDep, run_id: str) -> RunView:
+        return views.run(pipeline, run_id)
 
-    @router.post("/api/runs/{run_id}/baseline", tags=["admin"], response_model=RunView,
-                 responses={**_ADMIN, **_NOT_FOUND}, summary="Make a done run its scenario's baseline")
-    def set_baseline(request: Request, run_id: str, _: Principal = Depends(require_admin)) -> RunView:
-        _pipeline(request).set_baseline(run_id)
-        request.app.state.leaderboards.clear()
-        return views.run(_pipeline(request), run_id)
+    @api.post("/runs/{run_id}/baseline", tags=["admin"], response_model=RunView,
+              responses={**_ADMIN, **_NOT_FOUND}, summary="Make a done run its scenario's baseline")
+    def set_baseline(pipeline: PipelineDep, cache: LeaderboardCacheDep, run_id: str, _: Admin) -> RunView:
+        pipeline.set_baseline(run_id)
+        cache.clear()
+        return views.run(pipeline, run_id)
 
-    @router.post("/api/runs/{run_id}/reprocess", status_code=202, tags=["admin"], response_model=RunView,
-                 responses={**_ADMIN, **_NOT_FOUND}, summary="Recompute a run's results from its raw upload")
-    def reprocess(request: Request, run_id: str, _: Principal = Depends(require_admin)) -> RunView:
-        _pipeline(request).reprocess(run_id)
-        request.app.state.leaderboards.clear()
-        return views.run(_pipeline(request), run_id)
+    @api.post("/runs/{run_id}/reprocess", status_code=202, tags=["admin"], response_model=RunView,
+              responses={**_ADMIN, **_NOT_FOUND}, summary="Recompute a run's results from its raw upload")
+    def reprocess(pipeline: PipelineDep, cache: LeaderboardCacheDep, run_id: str, _: Admin) -> RunView:
+        pipeline.reprocess(run_id)
+        cache.clear()
+        return views.run(pipeline, run_id)
 
-    @router.delete("/api/runs/{run_id}", status_code=204, tags=["admin"], responses={**_ADMIN, **_NOT_FOUND},
-                   summary="Delete a run, its raw upload and its results")
-    def delete_run(request: Request, run_id: str, _: Principal = Depends(require_admin)) -> Response:
-        _pipeline(request).delete_run(run_id)
-        request.app.state.leaderboards.clear()
+    @api.delete("/runs/{run_id}", status_code=204, tags=["admin"], responses={**_ADMIN, **_NOT_FOUND},
+                summary="Delete a run, its raw upload and its results")
+    def delete_run(pipeline: PipelineDep, cache: LeaderboardCacheDep, run_id: str, _: Admin) -> Response:
+        pipeline.delete_run(run_id)
+        cache.clear()
         return Response(status_code=204)
 
-    @router.get("/api/compare", tags=["runs"], response_model=Comparison, responses=_NOT_FOUND,
-                summary="Two or more runs side by side")
-    def compare(request: Request, runs: str = Query(..., description="comma-separated run ids"),
+    @api.get("/compare", tags=["runs"], response_model=Comparison, responses=_NOT_FOUND,
+             summary="Two or more runs side by side")
+    def compare(pipeline: PipelineDep, runs: str = Query(..., description="comma-separated run ids"),
                 distribution: str = Query(DEFAULT_DISTRIBUTION, description="vehicle distribution id")
                 ) -> Comparison:
-        return views.comparison(_pipeline(request), _run_ids(runs), distribution)
+        return views.comparison(pipeline, _run_ids(runs), distribution)
 
-    plots.add_routes(router, _pipeline, _NOT_FOUND)
+    plots.add_routes(api, _NOT_FOUND)
+    router.include_router(api)  # after /healthz: routes are matched in order
     return router
 
 
@@ -171,7 +167,7 @@ def fast_leaderboard(pipeline: Pipeline, cache: RenderCache) -> CachedRead:
         # A remote store must be listed to know its revision: that is the route's job, in a thread.
         return PASS if pipeline.store.remote else views.revision(pipeline)
 
-    return CachedRead(name="leaderboard", prefix="/api/leaderboard/", cache=cache, key=_leaderboard_key,
+    return CachedRead(name="leaderboard", prefix=f"{API_PREFIX}/leaderboard/", cache=cache, key=_leaderboard_key,
                       fingerprint=fingerprint, param="distribution", default=DEFAULT_DISTRIBUTION,
                       media_type="application/json")
 

@@ -24,6 +24,7 @@ from wavebench.web import api, errors, pages, vendor
 from wavebench.web.auth import TokenStore
 from wavebench.web.cache import RenderCache
 from wavebench.web.fastpath import FastReads
+from wavebench.web.paths import API_PREFIX
 from wavebench.web.schemas import ErrorResponse
 from wavebench.web.settings import WebSettings
 
@@ -88,6 +89,7 @@ def create_app(settings: WebSettings | None = None, pipeline: Pipeline | None = 
     app.state.leaderboards = RenderCache()
     app.state.pages = RenderCache()  # pages without catalog data, rendered once
     app.state.templates = Jinja2Templates(directory=_HERE / "templates")
+    app.state.templates.env.globals["api_prefix"] = API_PREFIX  # the scripts read it from the page
     app.state.fast_read_hits = Counter()
     if settings.fast_reads:
         app.fast_reads = FastReads([api.fast_leaderboard(pipeline, app.state.leaderboards),
@@ -101,8 +103,3 @@ def create_app(settings: WebSettings | None = None, pipeline: Pipeline | None = 
     app.include_router(vendor.create_router())
     app.mount("/static", StaticFiles(directory=_HERE / "static"), name="static")
     return app
-
-
-def create_app_from_env() -> FastAPI:
-    """Factory for ``uvicorn --factory``: settings from the environment."""
-    return create_app(WebSettings())

@@ -17,6 +17,7 @@ from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from wavebench.core.errors import InvalidInput, Problem, WavebenchError
+from wavebench.web.paths import API_ROOT
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +49,7 @@ def invalid_from_validation(exc: ValidationError, what: str) -> InvalidInput:
 
 def _wants_html(request: Request) -> bool:
     path = request.url.path
-    if path.startswith(("/api/", "/vendor/", "/static/")) or path.endswith(".json"):
+    if path.startswith((f"{API_ROOT}/", "/vendor/", "/static/")) or path.endswith(".json"):  # any API version
         return False
     return "text/html" in request.headers.get("accept", "")
 

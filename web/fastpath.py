@@ -43,7 +43,7 @@ class CachedRead:
 
     Attributes:
         name: label of its hit count in ``FastReads.hits``.
-        prefix: the path up to the one variable segment, e.g. ``/api/leaderboard/``.
+        prefix: the path up to the one variable segment, e.g. ``/api/v1/leaderboard/``.
         cache: the render cache the route fills.
         key: (segment, param value) → the route's cache key.
         fingerprint: the route's fingerprint of a valid entry, or ``PASS`` to leave this request

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import HTMLResponse
+from fastapi.templating import Jinja2Templates
 
 from wavebench.core.errors import InvalidInput
 from wavebench.core.scenarios import SCENARIOS, get_scenario
@@ -13,62 +14,64 @@ from wavebench.web import views
 from wavebench.web.api import MAX_COMPARED
 from wavebench.web.cache import RenderCache
 from wavebench.web.conditional import cached_response
+from wavebench.web.deps import PageCacheDep, PipelineDep, TemplatesDep
 from wavebench.web.fastpath import CachedRead
+from wavebench.web.paths import API_PREFIX
 
 
-def _page(request: Request, template: str, json_url: str | None, **context) -> HTMLResponse:
-    templates = request.app.state.templates
+def _page(request: Request, templates: Jinja2Templates, template: str, json_url: str | None,
+          **context) -> HTMLResponse:
     return templates.TemplateResponse(request, template, {"json_url": json_url, **context})
 
 
-def _html(request: Request, template: str, json_url: str | None, **context) -> str:
-    templates = request.app.state.templates
+def _html(request: Request, templates: Jinja2Templates, template: str, json_url: str | None, **context) -> str:
     return templates.get_template(template).render({"request": request, "json_url": json_url, **context})
 
 
 def create_router() -> APIRouter:
-    """The page routes (not part of the OpenAPI schema: their twins under ``/api`` are)."""
+    """The page routes (not part of the OpenAPI schema: their twins under the API prefix are)."""
     router = APIRouter(include_in_schema=False)
 
     @router.get("/", response_class=HTMLResponse)
-    def home(request: Request) -> HTMLResponse:
-        return _page(request, "home.html", "/api/scenarios",
-                     scenarios=views.scenarios(request.app.state.pipeline))
+    def home(request: Request, templates: TemplatesDep, pipeline: PipelineDep) -> HTMLResponse:
+        return _page(request, templates, "home.html", f"{API_PREFIX}/scenarios",
+                     scenarios=views.scenarios(pipeline))
 
     # The page holds no catalog data (its table is filled in the browser from the JSON twin), so
     # it is rendered once per scenario and known distribution and served as bytes on the event loop.
     @router.get("/leaderboard/{scenario_id}", response_class=HTMLResponse)
-    async def leaderboard(request: Request, scenario_id: str,
+    async def leaderboard(request: Request, templates: TemplatesDep, pages: PageCacheDep, scenario_id: str,
                           distribution: str = Query(DEFAULT_DISTRIBUTION)) -> Response:
         scenario = get_scenario(scenario_id)
-        api_url = f"/api/leaderboard/{scenario_id}"
+        api_url = f"{API_PREFIX}/leaderboard/{scenario_id}"
         known = views.distributions()
 
         def render() -> bytes:
-            return _html(request, "leaderboard.html", f"{api_url}?distribution={distribution}",
+            return _html(request, templates, "leaderboard.html", f"{api_url}?distribution={distribution}",
                          scenario=scenario, distributions=known,
                          distribution_id=distribution, api_url=api_url).encode()
 
         if distribution not in {d.id for d in known}:  # not cached: the key space stays bounded
             return HTMLResponse(render())
-        rendered = request.app.state.pages.get(_page_key(scenario_id, distribution), None, render)
+        rendered = pages.get(_page_key(scenario_id, distribution), None, render)
         return cached_response(request, rendered, media_type="text/html; charset=utf-8")
 
     @router.get("/runs/{run_id}", response_class=HTMLResponse)
-    def run(request: Request, run_id: str) -> HTMLResponse:
-        request.app.state.pipeline.get_run(run_id)  # 404 page for an unknown run
-        return _page(request, "run.html", f"/api/runs/{run_id}", run_id=run_id)
+    def run(request: Request, templates: TemplatesDep, pipeline: PipelineDep, run_id: str) -> HTMLResponse:
+        pipeline.get_run(run_id)  # 404 page for an unknown run
+        return _page(request, templates, "run.html", f"{API_PREFIX}/runs/{run_id}", run_id=run_id)
 
     @router.get("/compare", response_class=HTMLResponse)
-    def compare(request: Request, runs: str = Query("")) -> HTMLResponse:
+    def compare(request: Request, templates: TemplatesDep, runs: str = Query("")) -> HTMLResponse:
         run_ids = list(dict.fromkeys(r.strip() for r in runs.split(",") if r.strip()))[:MAX_COMPARED]
         if len(run_ids) < 2:
             raise InvalidInput("compare needs two or more runs: /compare?runs=ID1,ID2")
-        return _page(request, "compare.html", f"/api/compare?runs={','.join(run_ids)}", run_ids=run_ids)
+        return _page(request, templates, "compare.html", f"{API_PREFIX}/compare?runs={','.join(run_ids)}",
+                     run_ids=run_ids)
 
     @router.get("/submit", response_class=HTMLResponse)
-    def submit(request: Request) -> HTMLResponse:
-        return _page(request, "submit.html", "/api/scenarios", scenarios=list(SCENARIOS.values()))
+    def submit(request: Request, templates: TemplatesDep) -> HTMLResponse:
+        return _page(request, templates, "submit.html", f"{API_PREFIX}/scenarios", scenarios=list(SCENARIOS.values()))
 
     return router
 

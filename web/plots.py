@@ -7,18 +7,14 @@ what keeps an I-210 run page light. One endpoint per plot, so a page loads only 
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 import pyarrow as pa
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Query
 from pydantic import BaseModel, Field
 
 from wavebench.core.errors import NotFound
 from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
-
-#: Decimals kept in plot data: 0.01 m/s, 0.01 m/s^2 and 0.1 s / 0.1 m are below what a chart shows.
-from wavebench.pipeline.service import Pipeline
+from wavebench.web.deps import PipelineDep
 
 #: Decimals kept in plot data: 0.01 m/s, 0.01 m/s^2 and 0.1 s / 0.1 m are below what a chart shows.
 _DECIMALS = 3
@@ -186,28 +182,26 @@ def regions(run_id: str, table: pa.Table) -> Regions:
                    samples=[int(s) for s in _column(table, "samples")])
 
 
-def add_routes(router: APIRouter, pipeline_of: Callable[[Request], Pipeline], responses: dict) -> None:
-    """Add ``/api/runs/{run_id}/plots/*`` to the API router."""
+def add_routes(router: APIRouter, responses: dict) -> None:
+    """Add ``/runs/{run_id}/plots/*`` to the API router (which carries the API prefix)."""
 
-    @router.get("/api/runs/{run_id}/plots/timespace", tags=["plots"], response_model=TimeSpace,
+    @router.get("/runs/{run_id}/plots/timespace", tags=["plots"], response_model=TimeSpace,
                 responses=responses, summary="Time-space diagram of speed for one lane")
-    def timespace_data(request: Request, run_id: str, lane: int = Query(0, ge=0, le=63)) -> TimeSpace:
-        return time_space(run_id, pipeline_of(request).read_table(run_id, "time_space"), lane)
+    def timespace_data(pipeline: PipelineDep, run_id: str, lane: int = Query(0, ge=0, le=63)) -> TimeSpace:
+        return time_space(run_id, pipeline.read_table(run_id, "time_space"), lane)
 
-    @router.get("/api/runs/{run_id}/plots/histograms", tags=["plots"], response_model=Histograms,
+    @router.get("/runs/{run_id}/plots/histograms", tags=["plots"], response_model=Histograms,
                 responses=responses, summary="Histograms of vehicle mpg, speed, space gap and time gap")
-    def histograms_data(request: Request, run_id: str,
+    def histograms_data(pipeline: PipelineDep, run_id: str,
                         distribution: str = Query(DEFAULT_DISTRIBUTION)) -> Histograms:
-        pipeline = pipeline_of(request)
         present = set(pipeline.table_names(run_id))
         found = [histogram(name, label, unit, pipeline.read_table(run_id, name), lo, count, distribution)
                  for name, label, unit, lo, count in HISTOGRAMS if name in present]
         return Histograms(run_id=run_id, distribution_id=distribution, histograms=found)
 
-    @router.get("/api/runs/{run_id}/plots/telemetry", tags=["plots"], response_model=Telemetry,
+    @router.get("/runs/{run_id}/plots/telemetry", tags=["plots"], response_model=Telemetry,
                 responses=responses, summary="Speed, acceleration and energy against time and distance")
-    def telemetry_data(request: Request, run_id: str) -> Telemetry:
-        pipeline = pipeline_of(request)
+    def telemetry_data(pipeline: PipelineDep, run_id: str) -> Telemetry:
         return Telemetry(
             run_id=run_id,
             by_time=profile(pipeline.read_table(run_id, "metrics_by_time"), "t_rel_start_s",
@@ -216,12 +210,12 @@ def add_routes(router: APIRouter, pipeline_of: Callable[[Request], Pipeline], re
                                 "distance into the domain", "m"),
         )
 
-    @router.get("/api/runs/{run_id}/plots/flow", tags=["plots"], response_model=Flow, responses=responses,
+    @router.get("/runs/{run_id}/plots/flow", tags=["plots"], response_model=Flow, responses=responses,
                 summary="Inflow and outflow of the measured domain over time")
-    def flow_data(request: Request, run_id: str) -> Flow:
-        return flow(run_id, pipeline_of(request).read_table(run_id, "flow_by_minute"))
+    def flow_data(pipeline: PipelineDep, run_id: str) -> Flow:
+        return flow(run_id, pipeline.read_table(run_id, "flow_by_minute"))
 
-    @router.get("/api/runs/{run_id}/plots/regions", tags=["plots"], response_model=Regions,
+    @router.get("/runs/{run_id}/plots/regions", tags=["plots"], response_model=Regions,
                 responses=responses, summary="Share of CAV samples per FollowerStopper region")
-    def regions_data(request: Request, run_id: str) -> Regions:
-        return regions(run_id, pipeline_of(request).read_table(run_id, "follower_stopper_regions"))
+    def regions_data(pipeline: PipelineDep, run_id: str) -> Regions:
+        return regions(run_id, pipeline.read_table(run_id, "follower_stopper_regions"))

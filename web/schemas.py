@@ -1,7 +1,8 @@
 """Response models of the JSON API: what the OpenAPI schema documents and the pages read.
 
-The pipeline's records and KPI rows are mapped onto these in :mod:`wavebench.web.views`, so the public
-shapes stay stable when the pipeline adds a column.
+The pipeline's records are mapped onto these in :mod:`wavebench.web.views`; the leaderboard's row
+model is generated from the KPI column registry, so a registered column reaches the JSON under
+its own name.
 """
 
 from __future__ import annotations
@@ -9,8 +10,9 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, create_model
 
+from wavebench.pipeline.kpi_columns import COLUMNS
 from wavebench.pipeline.records import RunMetadata, RunStatus
 
 
@@ -87,7 +89,7 @@ class RunBrief(BaseModel):
     status: RunStatus
     stale: bool = False
     is_baseline: bool = False
-    fleet_mpg: float | None = None
+    fuel_economy_mpg: float | None = Field(default=None, description="[mpg] fleet fuel economy under the default distribution")
     submitted_at: datetime
 
 
@@ -116,28 +118,39 @@ class DistributionView(BaseModel):
     title: str
 
 
-class LeaderboardRow(BaseModel):
-    """One ranked run. Changes are against the scenario's baseline, in percent."""
+_PYTHON_TYPES: dict[str, type] = {"string": str, "float64": float, "int64": int, "bool": bool}
 
-    rank: int
-    run_id: str
-    controller: str
-    params: dict[str, float | str] = Field(default_factory=dict)
-    submitter: str
-    penetration: float | None = Field(default=None, description="share of automated vehicles, 0..1")
-    fleet_mpg: float | None = Field(default=None, description="[mpg] network fuel economy")
-    improvement_pct: float | None = Field(default=None, description="[%] 100 (1 - baseline mpg / mpg)")
-    throughput_veh_h: float | None = Field(default=None, description="[veh/h] inflow rate")
-    throughput_change_pct: float | None = None
-    speed_mps: float | None = Field(default=None, description="[m/s] network speed")
-    speed_change_pct: float | None = None
-    throughput_flag: bool = Field(default=False, description="inflow dropped by > 10 % (red)")
-    speed_flag: bool = Field(default=False, description="network speed dropped by > 10 % (black)")
-    lane_changes_per_100: float | None = Field(default=None, description="lane changes per 100 vehicles")
-    safety_rate_pct: float | None = Field(default=None, description="[%] samples with a positive safety margin")
-    submitted_at: datetime | None = None
-    stale: bool = False
-    is_baseline: bool = False
+
+def _leaderboard_row_model() -> type[BaseModel]:
+    """``LeaderboardRow``: one field per registered KPI column, with the column's own name."""
+    fields: dict[str, Any] = {
+        c.name: (_PYTHON_TYPES[c.type] | None, Field(default=None, description=f"{c.header}: {c.doc}"))
+        for c in COLUMNS
+    }
+    fields["params"] = (dict[str, float | str], Field(default_factory=dict, description="controller parameters"))
+    fields["stale"] = (bool, Field(default=False, description="computed with an older energy model or query version"))
+    return create_model("LeaderboardRow", __doc__="One ranked run; changes are against the scenario's baseline.",
+                        **fields)
+
+
+LeaderboardRow = _leaderboard_row_model()
+
+
+class ColumnView(BaseModel):
+    """How to show one KPI column (from the registry, ``wavebench.pipeline.kpi_columns``)."""
+
+    name: str
+    type: str
+    unit: str
+    label: str
+    header: str = Field(description="label with its unit, as the page's column header")
+    better: str | None = Field(default=None, description="'higher' or 'lower' when one direction is better")
+    role: str = Field(description="'rank', 'show' or 'flag'")
+    flags: str | None = Field(default=None, description="for a flag: the column it marks")
+    doc: str = ""
+    decimals: int = Field(2, description="digits shown after the decimal point")
+    scale: float = Field(1.0, description="the page shows value * scale in unit")
+    signed: bool = Field(False, description="shown with a sign (a change against the baseline)")
 
 
 class Leaderboard(BaseModel):
@@ -147,8 +160,10 @@ class Leaderboard(BaseModel):
     scenario_title: str
     distribution_id: str
     distributions: list[DistributionView]
-    baseline: LeaderboardRow | None = None
-    rows: list[LeaderboardRow]
+    drop_threshold_pct: float = Field(description="[%] a drop of inflow or speed beyond this sets a flag")
+    columns: list[ColumnView] = Field(description="the columns a leaderboard table shows, in order")
+    baseline: LeaderboardRow | None = None  # type: ignore[valid-type]
+    rows: list[LeaderboardRow]  # type: ignore[valid-type]
 
 
 class Comparison(BaseModel):

@@ -1,30 +1,31 @@
-"""Receiving an upload: the request body streamed to a spooled file under a size limit.
+"""Receiving an upload: the request body streamed into the pipeline's spool under a size limit.
 
 Trajectory files of a whole I-210 run are hundreds of megabytes, so the body is never held whole
-in memory: chunks are counted as they arrive and written to a temporary file that moves to disk
-past 1 MiB. The limit is enforced while streaming (a lying or absent Content-Length does not
-help), and the request is refused early when the announced length is already too large.
+in memory, and it is written to disk once: its chunks go straight into the upload's spool file
+(:meth:`wavebench.pipeline.service.Pipeline.spool`), which is the file the pipeline then stores
+(:meth:`~wavebench.pipeline.service.Pipeline.submit_spool`). The spool counts the chunks and
+refuses the one that passes the limit (:func:`wavebench.pipeline.spool.check_size`), so a lying or
+absent Content-Length does not help; a request whose announced length is already too large is
+refused before a byte is read.
 """
 
 from __future__ import annotations
 
-import tempfile
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
-from typing import IO
 
 from fastapi import Request
-from starlette.datastructures import UploadFile
+from fastapi.concurrency import run_in_threadpool
+from starlette.datastructures import Headers, UploadFile
 from starlette.formparsers import MultiPartException, MultiPartParser
 
-from wavebench.core.errors import InvalidInput, PayloadTooLarge
+from wavebench.core.errors import InvalidInput
+from wavebench.pipeline.service import Pipeline
+from wavebench.pipeline.spool import Spool, check_size
 
 #: Bytes a multipart body may carry on top of the file: boundaries, part headers and the
 #: metadata fields.
 MULTIPART_OVERHEAD = 256 * 1024
-
-#: Size above which a spooled upload moves from memory to a temporary file [bytes].
-SPOOL_BYTES = 1024 * 1024
 
 
 @dataclass
@@ -32,42 +33,62 @@ class Upload:
     """A received upload.
 
     Attributes:
-        file: the file's bytes, positioned at the start; close it when done.
+        spool: the file's bytes, on disk once; close the upload when done (deletes it).
         filename: the name the client gave the file ("" when none).
         fields: the other form fields (multipart) or query parameters (raw body).
-        size: [bytes] size of the file.
     """
 
-    file: IO[bytes]
+    spool: Spool
     filename: str
-    size: int
     fields: dict[str, list[str]] = field(default_factory=dict)
 
+    @property
+    def size(self) -> int:
+        """[bytes] size of the file."""
+        return self.spool.size
+
     def close(self) -> None:
-        self.file.close()
+        self.spool.close()
 
 
-def _too_large(limit: int) -> PayloadTooLarge:
-    return PayloadTooLarge(f"the upload is larger than the limit of {limit} bytes ({limit / 2**20:.1f} MiB)")
+class _SpoolingParser(MultiPartParser):
+    """Starlette's multipart parser with the file part written straight into the upload's spool.
+
+    Starlette gives each file part a spooled temporary file of its own, which would be a second
+    copy of the body; here the one file part (``max_files=1``) gets the upload's spool instead,
+    before any of its bytes arrive. Starlette still writes it through ``UploadFile.write`` (in its
+    thread pool), so the spool's limit is checked chunk by chunk as for a raw body.
+    """
+
+    def __init__(self, headers: Headers, stream: AsyncIterator[bytes], spool: Spool, **limits: int) -> None:
+        super().__init__(headers, stream, **limits)  # type: ignore[arg-type]
+        self._spool = spool
+
+    def on_headers_finished(self) -> None:
+        super().on_headers_finished()
+        part = self._current_part
+        if part.file is not None:  # a file part: Starlette just made it an (empty, in-memory) spool
+            part.file.file.close()
+            part.file = UploadFile(self._spool, size=0, filename=part.file.filename,  # type: ignore[arg-type]
+                                   headers=part.file.headers)
 
 
-async def _limited(stream: AsyncIterator[bytes], limit: int, file_limit: int) -> AsyncIterator[bytes]:
+async def _limited(stream: AsyncIterator[bytes], limit: int, slack: int) -> AsyncIterator[bytes]:
     seen = 0
     async for chunk in stream:
         seen += len(chunk)
-        if seen > limit:
-            raise _too_large(file_limit)
+        check_size(seen, limit, slack)
         yield chunk
 
 
-def _check_announced(request: Request, limit: int, file_limit: int) -> None:
+def _check_announced(request: Request, limit: int, slack: int) -> None:
     announced = request.headers.get("content-length")
-    if announced and announced.isdigit() and int(announced) > limit:
-        raise _too_large(file_limit)
+    if announced and announced.isdigit():
+        check_size(int(announced), limit, slack)
 
 
-async def receive(request: Request, max_bytes: int) -> Upload:
-    """Stream the request's file to a spooled temporary file.
+async def receive(request: Request, pipeline: Pipeline, max_bytes: int) -> Upload:
+    """Stream the request's file into a spool of ``pipeline``.
 
     A ``multipart/form-data`` body must have exactly one file part (named ``file``) and may have
     metadata fields; any other body is the file itself, with metadata in the query string and
@@ -75,44 +96,44 @@ async def receive(request: Request, max_bytes: int) -> Upload:
 
     Args:
         request: the incoming request, body not yet read.
+        pipeline: makes the spool (:meth:`wavebench.pipeline.service.Pipeline.spool`).
         max_bytes: [bytes] largest accepted file.
 
     Raises:
-        PayloadTooLarge: the body exceeds ``max_bytes`` (plus multipart overhead).
-        InvalidInput: a malformed multipart body, or one without a file part.
+        PayloadTooLarge: the file exceeds ``max_bytes`` (a multipart body: or the whole body
+            exceeds it plus :data:`MULTIPART_OVERHEAD`); the spool is deleted.
+        InvalidInput: an empty raw body, a malformed multipart body, or one without a file part.
     """
-    content_type = request.headers.get("content-type", "")
-    if content_type.startswith("multipart/form-data"):
-        return await _receive_multipart(request, max_bytes)
-    return await _receive_raw(request, max_bytes)
-
-
-async def _receive_raw(request: Request, max_bytes: int) -> Upload:
-    _check_announced(request, max_bytes, max_bytes)
-    spool = tempfile.SpooledTemporaryFile(max_size=SPOOL_BYTES)  # noqa: SIM115 (the Upload owns it)
-    size = 0
+    multipart = request.headers.get("content-type", "").startswith("multipart/form-data")
+    slack = MULTIPART_OVERHEAD if multipart else 0
+    _check_announced(request, max_bytes, slack)
+    spool = await run_in_threadpool(pipeline.spool, max_bytes)
     try:
-        async for chunk in _limited(request.stream(), max_bytes, max_bytes):
-            spool.write(chunk)
-            size += len(chunk)
+        if multipart:
+            filename, fields = await _receive_multipart(request, spool, slack)
+        else:
+            filename, fields = await _receive_raw(request, spool)
     except BaseException:
         spool.close()
         raise
-    if size == 0:
-        spool.close()
+    return Upload(spool=spool, filename=filename, fields=fields)
+
+
+async def _receive_raw(request: Request, spool: Spool) -> tuple[str, dict[str, list[str]]]:
+    async for chunk in request.stream():
+        spool.write(chunk)
+    if spool.size == 0:
         raise InvalidInput("the request body is empty: send the trajectory file as the body")
     spool.seek(0)
     fields: dict[str, list[str]] = {}
     for key, value in request.query_params.multi_items():
         fields.setdefault(key, []).append(value)
     filename = (fields.pop("filename", [""]) or [""])[-1]
-    return Upload(file=spool, filename=filename, size=size, fields=fields)
+    return filename, fields
 
 
-async def _receive_multipart(request: Request, max_bytes: int) -> Upload:
-    limit = max_bytes + MULTIPART_OVERHEAD
-    _check_announced(request, limit, max_bytes)
-    parser = MultiPartParser(request.headers, _limited(request.stream(), limit, max_bytes),
+async def _receive_multipart(request: Request, spool: Spool, slack: int) -> tuple[str, dict[str, list[str]]]:
+    parser = _SpoolingParser(request.headers, _limited(request.stream(), spool.limit, slack), spool,
                              max_files=1, max_fields=100, max_part_size=64 * 1024)
     try:
         form = await parser.parse()
@@ -126,11 +147,6 @@ async def _receive_multipart(request: Request, max_bytes: int) -> Upload:
         else:
             fields.setdefault(key, []).append(value)
     if upload is None:
-        await form.close()
         raise InvalidInput("the multipart body has no file part: send the trajectory as the 'file' field")
-    size = upload.size if upload.size is not None else 0
-    if size > max_bytes:
-        await form.close()
-        raise _too_large(max_bytes)
-    upload.file.seek(0)
-    return Upload(file=upload.file, filename=upload.filename or "", size=size, fields=fields)
+    spool.seek(0)
+    return upload.filename or "", fields

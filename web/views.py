@@ -12,9 +12,12 @@ from typing import Any
 from wavebench.core.errors import NotFound
 from wavebench.core.scenarios import SCENARIOS, get_scenario
 from wavebench.energy.distributions import DEFAULT_DISTRIBUTION, DISTRIBUTIONS
+from wavebench.pipeline.kpi_columns import SHOWN_COLUMNS
+from wavebench.pipeline.leaderboard import DROP_THRESHOLD_PCT
 from wavebench.pipeline.records import RunRecord
 from wavebench.pipeline.service import Pipeline
 from wavebench.web.schemas import (
+    ColumnView,
     Comparison,
     DistributionView,
     Kpi,
@@ -104,7 +107,7 @@ def brief(record: RunRecord) -> RunBrief:
     mpg = _finite(mpg_by_distribution.get(DEFAULT_DISTRIBUTION)) if isinstance(mpg_by_distribution, dict) else None
     return RunBrief(run_id=record.run_id, scenario_id=m.scenario_id, controller=m.controller, params=m.params,
                     penetration=m.penetration, submitter=m.submitter, status=record.status,
-                    stale=record.stale, is_baseline=record.is_baseline, fleet_mpg=mpg,
+                    stale=record.stale, is_baseline=record.is_baseline, fuel_economy_mpg=mpg,
                     submitted_at=m.submitted_at)
 
 
@@ -127,7 +130,7 @@ def run(pipeline: Pipeline, run_id: str) -> RunView:
 
 
 def scenarios(pipeline: Pipeline) -> list[ScenarioView]:
-    """The standard scenarios with baseline and run counts (home page and ``/api/scenarios``)."""
+    """The standard scenarios with baseline and run counts (home page and ``/api/v1/scenarios``)."""
     out = []
     for row in pipeline.scenarios_overview():
         s = get_scenario(row["id"])
@@ -146,42 +149,23 @@ def distributions() -> list[DistributionView]:
     return [DistributionView(id=d.id, title=d.title) for d in DISTRIBUTIONS.values()]
 
 
-def _leaderboard_row(row: dict[str, Any], params: dict[str, float | str]) -> LeaderboardRow:
-    return LeaderboardRow(
-        rank=int(row["rank"]), run_id=row["run_id"], controller=row.get("controller") or "",
-        params=row.get("params") or params, submitter=row.get("submitter") or "",
-        penetration=_finite(row.get("penetration")), fleet_mpg=_finite(row.get("fuel_economy_mpg")),
-        improvement_pct=_finite(row.get("improvement_pct")),
-        throughput_veh_h=_finite(row.get("throughput_veh_per_hour")),
-        throughput_change_pct=_finite(row.get("throughput_change_pct")),
-        speed_mps=_finite(row.get("avg_speed_m_per_s")), speed_change_pct=_finite(row.get("speed_change_pct")),
-        throughput_flag=bool(row.get("inflow_drop")), speed_flag=bool(row.get("speed_drop")),
-        lane_changes_per_100=_finite(row.get("lane_changes_per_100_veh")),
-        safety_rate_pct=_finite(row.get("safety_rate_pct")), submitted_at=row.get("submitted_at"),
-        stale=bool(row.get("stale")), is_baseline=bool(row.get("is_baseline")),
-    )
-
-
 def revision(pipeline: Pipeline) -> tuple[int, int]:
     """The catalog's revision: changes with any run, KPI row or baseline (microseconds to read)."""
     return pipeline.revision()
 
 
 def leaderboard(pipeline: Pipeline, scenario_id: str, distribution_id: str) -> Leaderboard:
-    """The pipeline's ranked rows (rank, changes and drop flags come from its SQL); raises NotFound."""
+    """The pipeline's ranked rows as the API answers them; raises NotFound."""
     scenario = get_scenario(scenario_id)
     known = distributions()
     if distribution_id not in {d.id for d in known}:
         raise NotFound(f"unknown distribution {distribution_id!r}; known: {', '.join(d.id for d in known)}")
-    rows = pipeline.leaderboard(scenario_id, distribution_id)
-    params: dict[str, dict[str, float | str]] = {}
-    if rows and "params" not in rows[0]:  # KPI rows carry no parameters: take them from the runs
-        params = {r.run_id: r.metadata.params for r in pipeline.list_runs(scenario_id=scenario_id, status="done")}
-    out = [_leaderboard_row(r, params.get(r["run_id"], {})) for r in rows]
-    base_id = next((r.get("baseline_run_id") for r in rows if r.get("baseline_run_id")), None)
-    base_row = next((r for r in out if r.run_id == base_id), None)
-    return Leaderboard(scenario_id=scenario_id, scenario_title=scenario.title,
-                       distribution_id=distribution_id, distributions=known, baseline=base_row, rows=out)
+    rows = [LeaderboardRow(**r) for r in pipeline.leaderboard(scenario_id, distribution_id)]
+    base_id = next((r.baseline_run_id for r in rows if r.baseline_run_id), None)
+    return Leaderboard(scenario_id=scenario_id, scenario_title=scenario.title, distribution_id=distribution_id,
+                       distributions=known, drop_threshold_pct=DROP_THRESHOLD_PCT,
+                       columns=[ColumnView(**c.describe()) for c in SHOWN_COLUMNS],
+                       baseline=next((r for r in rows if r.run_id == base_id), None), rows=rows)
 
 
 def comparison(pipeline: Pipeline, run_ids: list[str], distribution_id: str = DEFAULT_DISTRIBUTION) -> Comparison:

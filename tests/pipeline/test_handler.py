@@ -283,6 +283,35 @@ def test_submit_refuses_oversized_and_empty_bodies_storing_nothing(pipeline, rin
         pipeline.get_run("r-missing")
 
 
+def test_submit_spools_a_stream_once_and_stores_that_very_file(pipeline, ring_csv, local_settings,
+                                                               monkeypatch) -> None:
+    stored = []
+    put_file = pipeline.store.put_file
+
+    def recording(key: str, path: Path):
+        stored.append((key, Path(path)))
+        return put_file(key, path)
+
+    monkeypatch.setattr(pipeline.store, "put_file", recording)
+    record = submit(pipeline, ring_csv)
+    [(key, path)] = stored
+    spool_dir = local_settings.data_dir / "spool"
+    assert path.parent == spool_dir and record.run_id in key and "/trajectory." in key
+    assert pipeline.store.get_bytes(key) == ring_csv.read_bytes()
+    assert list(spool_dir.iterdir()) == []  # the spool is gone once stored
+
+    with pipeline.spool(max_bytes=10) as spool:
+        with pytest.raises(PayloadTooLarge, match="limit of 10 bytes"):
+            spool.write(b"x" * 11)
+        assert spool.size == 0  # a refused chunk is not written
+        spool.write(b"x" * 10)
+        with pytest.raises(PayloadTooLarge):
+            spool.write(b"y")
+        with pytest.raises(InvalidInput, match="empty"), pipeline.spool() as empty:
+            pipeline.submit_spool(empty, meta())
+    assert list(spool_dir.iterdir()) == [] and len(pipeline.list_runs()) == 1
+
+
 def test_delete_and_baseline(pipeline, make_ring_csv) -> None:
     a = submit(pipeline, make_ring_csv("a.csv", seed=1, duration_s=330.0), is_baseline=True)
     b = submit(pipeline, make_ring_csv("b.csv", seed=2, duration_s=330.0), controller="follower_stopper")

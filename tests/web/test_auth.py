@@ -8,6 +8,7 @@ import pytest
 from conftest import SCENARIO
 
 from wavebench.web.auth import TOKENS_DB, TokenStore, digest
+from wavebench.web.paths import API_PREFIX
 
 
 def _code(response) -> tuple[int, str]:
@@ -35,17 +36,17 @@ def test_token_names_must_not_be_empty(tmp_path):
 def test_submitting_without_or_with_a_wrong_token_is_401(client):
     fields = {"scenario_id": SCENARIO, "controller": "idm"}
     files = {"file": ("a.csv", b"time_step,id,x,speed\n0,human_1,0,1\n", "text/csv")}
-    assert _code(client.post("/api/runs", data=fields, files=files)) == (401, "unauthorized")
+    assert _code(client.post(f"{API_PREFIX}/runs", data=fields, files=files)) == (401, "unauthorized")
     wrong = {"Authorization": "Bearer wb_not-a-real-token"}
-    assert _code(client.post("/api/runs", data=fields, files=files, headers=wrong)) == (401, "unauthorized")
+    assert _code(client.post(f"{API_PREFIX}/runs", data=fields, files=files, headers=wrong)) == (401, "unauthorized")
     basic = {"Authorization": "Basic dXNlcjpwYXNz"}
-    assert _code(client.post("/api/runs", data=fields, files=files, headers=basic)) == (401, "unauthorized")
+    assert _code(client.post(f"{API_PREFIX}/runs", data=fields, files=files, headers=basic)) == (401, "unauthorized")
 
 
 @pytest.mark.parametrize("method, path", [
-    ("POST", "/api/runs/{run}/baseline"),
-    ("POST", "/api/runs/{run}/reprocess"),
-    ("DELETE", "/api/runs/{run}"),
+    ("POST", API_PREFIX + "/runs/{run}/baseline"),
+    ("POST", API_PREFIX + "/runs/{run}/reprocess"),
+    ("DELETE", API_PREFIX + "/runs/{run}"),
 ])
 def test_admin_actions_need_an_admin_token(client, server, method, path):
     url = path.format(run=server.seeded.smooth)
@@ -53,11 +54,11 @@ def test_admin_actions_need_an_admin_token(client, server, method, path):
     assert _code(client.request(method, url, headers={"Authorization": "Bearer wrong"})) == (401, "unauthorized")
     submitter = {"Authorization": f"Bearer {server.submit_token}"}
     assert _code(client.request(method, url, headers=submitter)) == (403, "forbidden")
-    assert client.get(f"/api/runs/{server.seeded.smooth}").json()["status"] == "done"
+    assert client.get(f"{API_PREFIX}/runs/{server.seeded.smooth}").json()["status"] == "done"
 
 
 def test_a_submitter_cannot_submit_a_baseline(client, server):
-    response = client.post("/api/runs", headers={"Authorization": f"Bearer {server.submit_token}"},
+    response = client.post(f"{API_PREFIX}/runs", headers={"Authorization": f"Bearer {server.submit_token}"},
                            data={"scenario_id": SCENARIO, "controller": "idm", "is_baseline": "true"},
                            files={"file": ("a.csv", b"time_step,id,x,speed\n0,human_1,0,1\n", "text/csv")})
     assert _code(response) == (403, "forbidden")
@@ -67,21 +68,21 @@ def test_admin_reprocesses_sets_baseline_and_deletes(client, server, pipeline):
     admin = {"Authorization": f"Bearer {server.admin_token}"}
     path = server.seeded.files / "smooth.parquet"
     with path.open("rb") as fh:
-        response = client.post("/api/runs", headers=admin, files={"file": (path.name, fh)},
+        response = client.post(f"{API_PREFIX}/runs", headers=admin, files={"file": (path.name, fh)},
                                data={"scenario_id": SCENARIO, "controller": "follower-stopper"})
     run_id = response.json()["run_id"]
     assert pipeline.wait_until_processed(run_id, timeout_s=120).status == "done"
-    reprocessed = client.post(f"/api/runs/{run_id}/reprocess", headers=admin)
+    reprocessed = client.post(f"{API_PREFIX}/runs/{run_id}/reprocess", headers=admin)
     assert reprocessed.status_code == 202 and reprocessed.json()["run_id"] == run_id
     assert pipeline.wait_until_processed(run_id, timeout_s=120).status == "done"
     try:
-        marked = client.post(f"/api/runs/{run_id}/baseline", headers=admin)
+        marked = client.post(f"{API_PREFIX}/runs/{run_id}/baseline", headers=admin)
         assert marked.status_code == 200, marked.text
-        scenarios = {s["id"]: s for s in client.get("/api/scenarios").json()}
+        scenarios = {s["id"]: s for s in client.get(f"{API_PREFIX}/scenarios").json()}
         assert scenarios[SCENARIO]["baseline"]["run_id"] == run_id
     finally:
-        restored = client.post(f"/api/runs/{server.seeded.baseline}/baseline", headers=admin)
+        restored = client.post(f"{API_PREFIX}/runs/{server.seeded.baseline}/baseline", headers=admin)
         assert restored.status_code == 200, restored.text
-    assert client.delete(f"/api/runs/{run_id}", headers=admin).status_code == 204
-    assert _code(client.get(f"/api/runs/{run_id}")) == (404, "not_found")
-    assert _code(client.delete(f"/api/runs/{run_id}", headers=admin)) == (404, "not_found")
+    assert client.delete(f"{API_PREFIX}/runs/{run_id}", headers=admin).status_code == 204
+    assert _code(client.get(f"{API_PREFIX}/runs/{run_id}")) == (404, "not_found")
+    assert _code(client.delete(f"{API_PREFIX}/runs/{run_id}", headers=admin)) == (404, "not_found")

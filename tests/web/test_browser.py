@@ -11,6 +11,8 @@ import pytest
 from conftest import SCENARIO
 from playwright.sync_api import expect, sync_playwright
 
+from wavebench.web.paths import API_PREFIX
+
 pytestmark = pytest.mark.browser
 
 CHROMIUM = "/usr/bin/chromium"
@@ -52,7 +54,7 @@ def test_home_lists_scenarios_with_baseline(page, server):
     page.goto("/")
     row = page.locator(f'tr[data-scenario="{SCENARIO}"]')
     expect(row).to_contain_text("idm")
-    expect(page.locator("a.json-twin")).to_have_attribute("href", "/api/scenarios")
+    expect(page.locator("a.json-twin")).to_have_attribute("href", f"{API_PREFIX}/scenarios")
     _shot(page, "home")
 
 

@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 
 from wavebench.cli import app
 from wavebench.web.auth import TokenStore
+from wavebench.web.paths import API_PREFIX
 
 WAVEBENCH = Path(sys.executable).with_name("wavebench")
 
@@ -41,7 +42,7 @@ def test_submit_uploads_and_prints_the_run_id(server, pipeline):
     assert record.status == "done", record.reasons
     assert record.metadata.params == {"v_des": 4.0, "mode": "a"}
     assert record.metadata.penetration == 0.05 and record.metadata.submitter == "lab-d"
-    deleted = httpx.delete(f"{server.url}/api/runs/{run_id}", headers={"Authorization": f"Bearer {server.admin_token}"})
+    deleted = httpx.delete(f"{server.url}{API_PREFIX}/runs/{run_id}", headers={"Authorization": f"Bearer {server.admin_token}"})
     assert deleted.status_code == 204
 
 
@@ -76,7 +77,7 @@ def test_serve_runs_the_app_with_its_consumer(tmp_path):
                 break
         assert any(f"127.0.0.1:{port}" in line for line in lines), "".join(lines)
         assert httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=10).json() == {"status": "ok"}
-        scenarios = httpx.get(f"http://127.0.0.1:{port}/api/scenarios", timeout=10).json()
+        scenarios = httpx.get(f"http://127.0.0.1:{port}{API_PREFIX}/scenarios", timeout=10).json()
         assert {s["id"] for s in scenarios} >= {SCENARIO}
         assert (tmp_path / "tokens.sqlite").exists()
     finally:
@@ -92,7 +93,7 @@ def test_serve_with_workers_consumes_once_and_every_worker_sees_changes(tmp_path
     admin = TokenStore.in_data_dir(tmp_path).create("admin", admin=True)
     port = _free_port()
     url = f"http://127.0.0.1:{port}"
-    board = f"{url}/api/leaderboard/{SCENARIO}"
+    board = f"{url}{API_PREFIX}/leaderboard/{SCENARIO}"
     env = {**os.environ, "LIBSUMO_AS_TRACI": "quiet"}
     proc = subprocess.Popen([str(WAVEBENCH), "serve", "--port", str(port), "--data", str(tmp_path), "--workers", "2",
                              "--log-level", "info"], stderr=subprocess.PIPE, text=True, env=env)
@@ -112,14 +113,14 @@ def test_serve_with_workers_consumes_once_and_every_worker_sees_changes(tmp_path
 
         assert all(b["rows"] == [] for b in boards())  # every worker caches the empty board
         with Client(url, admin) as client, (trajectory_files / "baseline.parquet").open("rb") as fh:
-            response = httpx.post(f"{url}/api/runs", headers={"Authorization": f"Bearer {admin}"},
+            response = httpx.post(f"{url}{API_PREFIX}/runs", headers={"Authorization": f"Bearer {admin}"},
                                   files={"file": ("baseline.parquet", fh)},
                                   data={"scenario_id": SCENARIO, "controller": "idm"}, timeout=60)
             assert response.status_code == 202, response.text
             run_id = response.json()["run_id"]
             assert client.wait(run_id, 120)["status"] == "done"  # processed by the consumer beside the workers
         assert all([r["run_id"] for r in b["rows"]] == [run_id] for b in boards())
-        marked = httpx.post(f"{url}/api/runs/{run_id}/baseline", headers={"Authorization": f"Bearer {admin}"},
+        marked = httpx.post(f"{url}{API_PREFIX}/runs/{run_id}/baseline", headers={"Authorization": f"Bearer {admin}"},
                             timeout=30)
         assert marked.status_code == 200, marked.text
         assert all(b["baseline"] and b["baseline"]["run_id"] == run_id for b in boards())

@@ -10,8 +10,9 @@ from conftest import SCENARIO
 from wavebench.pipeline.catalog import Catalog
 from wavebench.web.cache import Rendered
 from wavebench.web.conditional import accepts_gzip, etag_matches
+from wavebench.web.paths import API_PREFIX
 
-BOARD = f"/api/leaderboard/{SCENARIO}"
+BOARD = f"{API_PREFIX}/leaderboard/{SCENARIO}"
 
 
 def _auth(token: str) -> dict[str, str]:
@@ -88,7 +89,7 @@ def test_a_new_run_changes_the_etag_and_deleting_it_restores_it(client, server, 
     before = client.get(BOARD)
     path = server.seeded.files / "upload.csv"
     with path.open("rb") as fh:
-        response = client.post("/api/runs", headers=_auth(server.submit_token),
+        response = client.post(f"{API_PREFIX}/runs", headers=_auth(server.submit_token),
                                files={"file": ("upload.csv", fh, "text/csv")},
                                data={"scenario_id": SCENARIO, "controller": "idm", "penetration": "0.02"})
     assert response.status_code == 202, response.text
@@ -99,7 +100,7 @@ def test_a_new_run_changes_the_etag_and_deleting_it_restores_it(client, server, 
     assert after.status_code == 200 and after.headers["etag"] != before.headers["etag"]
     assert run_id in {r["run_id"] for r in after.json()["rows"]}
 
-    assert client.delete(f"/api/runs/{run_id}", headers=_auth(server.admin_token)).status_code == 204
+    assert client.delete(f"{API_PREFIX}/runs/{run_id}", headers=_auth(server.admin_token)).status_code == 204
     restored = client.get(BOARD, headers={"If-None-Match": before.headers["etag"]})
     assert restored.status_code == 304 and restored.headers["etag"] == before.headers["etag"]
 
@@ -107,7 +108,7 @@ def test_a_new_run_changes_the_etag_and_deleting_it_restores_it(client, server, 
 def test_leaderboard_page_is_tagged_and_unknown_distributions_still_render(client):
     page = client.get(f"/leaderboard/{SCENARIO}", headers={"Accept-Encoding": "gzip"})
     assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
-    assert page.headers["content-encoding"] == "gzip" and f"/api/leaderboard/{SCENARIO}" in page.text
+    assert page.headers["content-encoding"] == "gzip" and f"{API_PREFIX}/leaderboard/{SCENARIO}" in page.text
     again = client.get(f"/leaderboard/{SCENARIO}", headers={"If-None-Match": page.headers["etag"]})
     assert again.status_code == 304
     mix = client.get(f"/leaderboard/{SCENARIO}", params={"distribution": "all-rav4-2019"})

@@ -19,8 +19,9 @@ from wavebench.web.app import create_app
 from wavebench.web.cache import RenderCache
 from wavebench.web.conditional import wire
 from wavebench.web.fastpath import CachedRead, FastReads, _only_param
+from wavebench.web.paths import API_PREFIX
 
-BOARD = f"/api/leaderboard/{SCENARIO}"
+BOARD = f"{API_PREFIX}/leaderboard/{SCENARIO}"
 PAGE = f"/leaderboard/{SCENARIO}"
 GZIP = {"Accept-Encoding": "gzip"}
 #: Headers uvicorn adds itself, per response.
@@ -105,7 +106,7 @@ def test_if_none_match_gets_304_with_the_routes_headers(client, server, plain):
 
 def test_errors_and_unusual_requests_are_left_to_the_routes(client, server, plain):
     client.get(BOARD)
-    for url in ("/api/leaderboard/no-such-scenario", f"{BOARD}?distribution=no-such-mix",
+    for url in (f"{API_PREFIX}/leaderboard/no-such-scenario", f"{BOARD}?distribution=no-such-mix",
                 f"{BOARD}?distribution=", "/leaderboard/no-such-scenario"):
         fast, routed = _routed_get(client, server, url), plain.get(url)
         assert fast.status_code == routed.status_code == 404
@@ -124,7 +125,7 @@ def test_a_processed_run_and_a_delete_invalidate_the_fast_path(client, server, p
     client.get(BOARD)
     before = _fast_get(client, server, BOARD)
     with (server.seeded.files / "upload.csv").open("rb") as fh:
-        response = client.post("/api/runs", headers=_auth(server.submit_token),
+        response = client.post(f"{API_PREFIX}/runs", headers=_auth(server.submit_token),
                                files={"file": ("upload.csv", fh, "text/csv")},
                                data={"scenario_id": SCENARIO, "controller": "idm", "penetration": "0.03"})
     assert response.status_code == 202, response.text
@@ -135,7 +136,7 @@ def test_a_processed_run_and_a_delete_invalidate_the_fast_path(client, server, p
         assert after.status_code == 200 and run_id in {r["run_id"] for r in after.json()["rows"]}
         assert _fast_get(client, server, BOARD).content == after.content
     finally:
-        assert client.delete(f"/api/runs/{run_id}", headers=_auth(server.admin_token)).status_code == 204
+        assert client.delete(f"{API_PREFIX}/runs/{run_id}", headers=_auth(server.admin_token)).status_code == 204
     gone = _routed_get(client, server, BOARD)
     assert gone.content == before.content and run_id not in gone.text
 
@@ -146,7 +147,7 @@ def test_a_baseline_change_invalidates_the_fast_path(client, server, pipeline):
     assert _fast_get(client, server, BOARD).json()["baseline"]["run_id"] == seeded.baseline
     try:
         # through the API (the route also clears its cache) ...
-        marked = client.post(f"/api/runs/{seeded.rough}/baseline", headers=_auth(server.admin_token))
+        marked = client.post(f"{API_PREFIX}/runs/{seeded.rough}/baseline", headers=_auth(server.admin_token))
         assert marked.status_code == 200, marked.text
         assert _routed_get(client, server, BOARD).json()["baseline"]["run_id"] == seeded.rough
         assert _fast_get(client, server, BOARD).json()["baseline"]["run_id"] == seeded.rough
@@ -175,7 +176,7 @@ def test_cross_origin_reads_get_their_cors_headers(settings, pipeline, server):
 
 def test_the_openapi_schema_still_documents_the_leaderboard(client):
     paths = client.get("/openapi.json").json()["paths"]
-    board = paths["/api/leaderboard/{scenario_id}"]["get"]
+    board = paths[API_PREFIX + "/leaderboard/{scenario_id}"]["get"]
     assert {"200", "304", "404"} <= set(board["responses"])
     assert [p["name"] for p in board["parameters"]] == ["scenario_id", "distribution"]
 

@@ -22,6 +22,7 @@ from wavebench.pipeline.records import RunMetadata
 from wavebench.pipeline.service import create_pipeline
 from wavebench.pipeline.settings import load_settings
 from wavebench.study.plan import BASELINE_CONTROLLER, ENGINE, RunSpec
+from wavebench.web.paths import API_PREFIX
 
 
 class TargetError(WavebenchError):
@@ -125,7 +126,7 @@ class PipelineTarget:
 
 
 class HttpTarget:
-    """A wavebench server: uploads to ``POST /api/runs`` with a bearer token, status from ``GET``.
+    """A wavebench server: uploads to ``POST /api/v1/runs`` with a bearer token, status from ``GET``.
 
     Args:
         url: the server's base URL, e.g. ``http://127.0.0.1:8000``.
@@ -153,7 +154,7 @@ class HttpTarget:
             raise TargetError(f"{what}: {exc}") from None
 
     def has_baseline(self, scenario_id: str) -> bool:
-        scenarios = self._call("listing scenarios", self._client.get, "/api/scenarios")
+        scenarios = self._call("listing scenarios", self._client.get, f"{API_PREFIX}/scenarios")
         return any(s["id"] == scenario_id and s.get("baseline") for s in scenarios)
 
     def submit(self, path: Path, spec: RunSpec, is_baseline: bool) -> tuple[str, bool]:

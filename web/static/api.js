@@ -1,5 +1,8 @@
 // Reading the JSON API: the pages use exactly the endpoints API users get.
 
+// The API's path prefix (/api/v1), rendered into every page from wavebench.web.paths.API_PREFIX.
+export const API = document.querySelector('meta[name="wavebench-api"]').content;
+
 export async function getJSON(url) {
   const response = await fetch(url, { headers: { Accept: "application/json" } });
   const body = await response.json();

@@ -1,5 +1,5 @@
-// Compare page: KPIs of /api/compare?runs=... in one table and each run's time-space diagram.
-import { escapeHTML, fmt, getJSON, paramsText } from "/static/api.js";
+// Compare page: KPIs of {API}/compare?runs=... in one table and each run's time-space diagram.
+import { API, escapeHTML, fmt, getJSON, paramsText } from "/static/api.js";
 import { drawTimespace } from "/static/plots.js";
 
 const root = document.getElementById("compare");
@@ -25,7 +25,7 @@ async function drawLane(data, lane) {
   grid.innerHTML = data.runs.map((r, i) => `<div><h3>${escapeHTML(r.metadata.controller)}</h3>` +
     `<div id="ts-${i}" class="plot"></div></div>`).join("");
   const diagrams = await Promise.all(data.runs.map((r) =>
-    getJSON(`/api/runs/${encodeURIComponent(r.run_id)}/plots/timespace?lane=${lane}`)));
+    getJSON(`${API}/runs/${encodeURIComponent(r.run_id)}/plots/timespace?lane=${lane}`)));
   const top = Math.max(...diagrams.map((d) => d.speed_max));  // one colour scale for all runs
   await Promise.all(diagrams.map((ts, i) =>
     drawTimespace(`ts-${i}`, { ...ts, speed_max: top }, `${data.runs[i].run_id}, lane ${lane}`)));

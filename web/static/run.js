@@ -1,5 +1,5 @@
-// Run page: status and KPIs from /api/runs/{id}, plots from /api/runs/{id}/plots/*, beside the baseline's.
-import { escapeHTML, fmt, getJSON, paramsText } from "/static/api.js";
+// Run page: status and KPIs from {API}/runs/{id}, plots from {API}/runs/{id}/plots/*, beside the baseline's.
+import { API, escapeHTML, fmt, getJSON, paramsText } from "/static/api.js";
 import { drawFlow, drawHistograms, drawProfiles, drawRegions, drawTimespace } from "/static/plots.js";
 
 const root = document.getElementById("run");
@@ -45,7 +45,7 @@ function distributionTable(run) {
 async function drawLane(lane, baselineId) {
   const [run, base] = await Promise.all([
     getJSON(`${api}/plots/timespace?lane=${lane}`),
-    optional(baselineId && `/api/runs/${encodeURIComponent(baselineId)}/plots/timespace?lane=${lane}`),
+    optional(baselineId && `${API}/runs/${encodeURIComponent(baselineId)}/plots/timespace?lane=${lane}`),
   ]);
   // One colour scale for both diagrams, so equal colours mean equal speeds side by side.
   const top = Math.max(run.speed_max, base ? base.speed_max : 0);
@@ -59,7 +59,7 @@ async function optional(url) {
 
 async function drawAll(run) {
   const baselineId = run.baseline_run_id && run.baseline_run_id !== run.run_id ? run.baseline_run_id : null;
-  const baseApi = baselineId ? `/api/runs/${encodeURIComponent(baselineId)}` : null;
+  const baseApi = baselineId ? `${API}/runs/${encodeURIComponent(baselineId)}` : null;
   laneSelect.innerHTML = run.lanes.map((l) => `<option value="${l}">${l}</option>`).join("");
   laneSelect.addEventListener("change", () => drawLane(laneSelect.value, baselineId));
   if (!baselineId) document.getElementById("timespace-baseline").textContent = "no baseline to show";

@@ -1,5 +1,5 @@
 // Submit page: multipart upload with XHR progress, then following the run's status URL.
-import { escapeHTML, getJSON } from "/static/api.js";
+import { API, escapeHTML, getJSON } from "/static/api.js";
 
 const form = document.getElementById("submit-form");
 const progress = document.getElementById("upload-progress");
@@ -10,7 +10,7 @@ const POLL_LIMIT = 600;
 function upload(data, token) {
   return new Promise((resolve, reject) => {
     const xhr = new XMLHttpRequest();
-    xhr.open("POST", "/api/runs");
+    xhr.open("POST", `${API}/runs`);
     xhr.setRequestHeader("Authorization", `Bearer ${token}`);
     xhr.setRequestHeader("Accept", "application/json");
     xhr.upload.addEventListener("progress", (event) => {
