@@ -253,6 +253,7 @@ Resources:
             - {Name: safety_rate_pct, Type: double}
             - {Name: submitted_at, Type: string}
             - {Name: local_fuel_economy_mpg, Type: double}
+            - {Name: local_vehicles_counted, Type: bigint}
             - {Name: percent_infeasible, Type: double}
             - {Name: vehicles_entered, Type: bigint}
             - {Name: distance_weighted_speed_m_per_s, Type: double}

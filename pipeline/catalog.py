@@ -14,6 +14,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from wavebench.pipeline.kpi_columns import stored_row
 from wavebench.pipeline.queue import connect_sqlite
 from wavebench.pipeline.records import RunMetadata, RunRecord
 from wavebench.sql import statements
@@ -64,7 +65,7 @@ class Catalog:
                     for row in kpi_rows:
                         self._con.execute(self._sql["insert_kpi"], {
                             "run_id": doc["run_id"], "distribution_id": row["distribution_id"],
-                            "row": json.dumps(row)})
+                            "row": json.dumps(stored_row(row))})
                 self._con.execute("COMMIT")
             except BaseException:
                 self._con.execute("ROLLBACK")

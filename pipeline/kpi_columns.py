@@ -138,6 +138,8 @@ COLUMNS: tuple[KpiColumn, ...] = (
     _run("submitted_at", "string", "Submitted", "UTC time of submission (ISO 8601)", "show"),
     KpiColumn("local_fuel_economy_mpg", "float64", "mpg", "Local fuel economy", "higher", "run_summary",
               per_distribution=True, doc="fuel economy of the vehicles counted, inside the domain only"),
+    KpiColumn("local_vehicles_counted", "int64", "veh", "Vehicles counted (local)", None, "run_summary",
+              per_distribution=True, doc="vehicles counted for the local fuel economy"),
     KpiColumn("percent_infeasible", "float64", "%", "Infeasible samples", "lower", "run_summary",
               per_distribution=True, doc="share of measured samples outside the energy model's feasible region"),
     KpiColumn("vehicles_entered", "int64", "veh", "Vehicles entered", None, "run_summary",
@@ -210,6 +212,11 @@ def run_kpis_row(run: dict[str, Any], summary: dict[str, Any], distribution_id: 
                 value = value.get(distribution_id)
         row[column.name] = coerce(column, value)
     return row
+
+
+def stored_row(row: dict[str, Any]) -> dict[str, Any]:
+    """``row`` as stored: exactly :data:`RUN_KPI_COLUMNS`, each coerced to its type."""
+    return {c.name: coerce(c, row.get(c.name)) for c in RUN_KPI_COLUMNS}
 
 
 def coerce(column: KpiColumn, value: Any) -> Any:
