@@ -35,25 +35,11 @@ lint: setup
 
 # The floors of docs/architecture.md, as import-linter contracts in pyproject.toml. import-linter
 # reads a package from one directory, so it runs on a view of links laid out as the wheel is
-# (pyproject's package-dir mapping: wavebench/sim -> sim/, ...).
+# (pyproject's package-dir mapping: wavebench/sim -> sim/, ...; tests/import_view.py).
 IMPORT_VIEW := build/import-view
-define MAKE_IMPORT_VIEW
-import os, shutil, sys, tomllib
-view = sys.argv[1]; shutil.rmtree(view, ignore_errors=True)
-dirs = tomllib.load(open("pyproject.toml", "rb"))["tool"]["setuptools"]["package-dir"]
-for package, folder in sorted(dirs.items()):
-    target = os.path.join(view, *package.split("."))
-    os.makedirs(os.path.dirname(target), exist_ok=True)
-    if package == "wavebench":
-        os.makedirs(target)
-        for name in os.listdir(folder): os.symlink(os.path.abspath(os.path.join(folder, name)), os.path.join(target, name))
-    else:
-        os.symlink(os.path.abspath(folder), target)
-endef
-export MAKE_IMPORT_VIEW
 
 lint-imports: setup
-	$(BIN)/python -c "$$MAKE_IMPORT_VIEW" $(IMPORT_VIEW)
+	$(BIN)/python tests/import_view.py . $(IMPORT_VIEW)
 	cd $(IMPORT_VIEW) && PYTHONPATH=. $(CURDIR)/$(BIN)/lint-imports $(CURDIR)/pyproject.toml --no-cache
 
 test: setup system

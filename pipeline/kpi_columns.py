@@ -185,9 +185,9 @@ def summary_values(rows: list[dict[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for column in SUMMARY_COLUMNS:
         if column.per_distribution:
-            out[column.name] = {r["distribution_id"]: _json_value(r.get(column.name)) for r in rows}
+            out[column.name] = {r["distribution_id"]: coerce(column, r.get(column.name)) for r in rows}
         else:
-            values = [v for v in (_json_value(r.get(column.name)) for r in rows) if v is not None]
+            values = [v for v in (coerce(column, r.get(column.name)) for r in rows) if v is not None]
             out[column.name] = max(values) if values else None
     return out
 
@@ -200,18 +200,14 @@ def run_kpis_row(run: dict[str, Any], summary: dict[str, Any], distribution_id: 
         summary: the run's KPI summary (:func:`summary_values` entries among others).
         distribution_id: the distribution of this row.
     """
-    row: dict[str, Any] = {}
+    raw: dict[str, Any] = {"distribution_id": distribution_id}
     for column in RUN_KPI_COLUMNS:
-        if column.name == "distribution_id":
-            value = distribution_id
-        elif column.source == "run":
-            value = run.get(column.name)
-        else:
+        if column.source == "run_summary":
             value = summary.get(column.name)
-            if column.per_distribution and isinstance(value, dict):
-                value = value.get(distribution_id)
-        row[column.name] = coerce(column, value)
-    return row
+            raw[column.name] = value.get(distribution_id) if isinstance(value, dict) else value
+        elif column.name != "distribution_id":
+            raw[column.name] = run.get(column.name)
+    return stored_row(raw)
 
 
 def stored_row(row: dict[str, Any]) -> dict[str, Any]:
@@ -238,8 +234,3 @@ def rows_to_table(rows: list[dict[str, Any]]) -> pa.Table:
     return pa.table({c.name: pa.array([coerce(c, r.get(c.name)) for r in rows], c.arrow_type)
                      for c in RUN_KPI_COLUMNS}, schema=RUN_KPIS_SCHEMA)
 
-
-def _json_value(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value

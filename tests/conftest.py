@@ -30,6 +30,12 @@ def free_port() -> int:
 
 
 @pytest.fixture(scope="session")
+def pick_port() -> Callable[[], int]:
+    """:func:`free_port`, for tests that start a server process of their own."""
+    return free_port
+
+
+@pytest.fixture(scope="session")
 def moto_endpoint() -> Iterator[str]:
     """URL of a moto server (S3 + SQS) on 127.0.0.1, started for the session and stopped after."""
     import logging

@@ -15,7 +15,6 @@ import math
 import os
 import re
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -75,11 +74,6 @@ def _run(cmd: list[str], *, cwd: Path, env: dict[str, str], timeout: float = COM
                                   f"stdout:\n{done.stdout}\nstderr:\n{done.stderr}")
     return done.stdout
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass(frozen=True)
@@ -283,7 +277,7 @@ class _Server:
 
 
 @pytest.mark.timeout(600)
-def test_installed_serve_renders_pages_and_static_files(venv: Venv):
+def test_installed_serve_renders_pages_and_static_files(venv: Venv, pick_port):
     data = venv.work / "data"
     client = httpx.Client(trust_env=False)  # never through a proxy from the environment
     server = None
@@ -291,7 +285,7 @@ def test_installed_serve_renders_pages_and_static_files(venv: Venv):
     try:
         # The free port can be taken between choosing and binding it; only then try another.
         for attempt in range(3):
-            server = _Server(venv, data, venv.work / f"serve-{attempt}.log", _free_port())
+            server = _Server(venv, data, venv.work / f"serve-{attempt}.log", pick_port())
             if server.wait_healthy(client, deadline):
                 break
             output = server.output()

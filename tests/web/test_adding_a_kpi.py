@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -66,16 +65,10 @@ def edited_tree(tmp_path_factory) -> Path:
         shutil.copytree(ROOT / folder, copy / folder, ignore=shutil.ignore_patterns("__pycache__", "vendor"))
     _edit(copy / "sql" / "kpi" / "run_summary.sql", SQL_BEFORE, SQL_AFTER)
     _edit(copy / "pipeline" / "kpi_columns.py", REGISTRY_BEFORE, REGISTRY_AFTER)
+    shutil.copy2(ROOT / "pyproject.toml", copy / "pyproject.toml")
     view = base / "view"
-    for package, folder in dirs.items():
-        target = view.joinpath(*package.split("."))
-        target.parent.mkdir(parents=True, exist_ok=True)
-        if package == "wavebench":
-            target.mkdir()
-            for child in (copy / folder).iterdir():
-                (target / child.name).symlink_to(child)
-        else:
-            target.symlink_to(copy / folder)
+    subprocess.run([sys.executable, str(ROOT / "tests" / "import_view.py"), str(copy), str(view)],
+                   check=True, timeout=60)
     return view
 
 
@@ -84,20 +77,15 @@ def _cli(view: Path, *args: str, env: dict[str, str]) -> subprocess.CompletedPro
                           cwd=view, env=env, capture_output=True, text=True, timeout=120, check=True)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 @pytest.fixture(scope="module")
-def served(edited_tree, tmp_path_factory) -> Iterator[tuple[str, str]]:
+def served(edited_tree, tmp_path_factory, pick_port) -> Iterator[tuple[str, str]]:
     """The edited copy served by ``wavebench serve`` in its own process; yields (url, token)."""
     data = tmp_path_factory.mktemp("added-kpi-data")
     env = {k: v for k, v in os.environ.items() if not k.startswith(("WAVEBENCH_", "PYTHON"))}
     env["PYTHONPATH"] = str(edited_tree)  # the copy wins over the checkout's editable install
     token = _cli(edited_tree, "token", "create", "--name", "lab-new", "--data", str(data), env=env).stdout.strip()
-    port = _free_port()
+    port = pick_port()
     log = (data / "server.log").open("w")
     server = subprocess.Popen([sys.executable, "-c", "from wavebench.cli import main; main()", "serve",
                                "--host", "127.0.0.1", "--port", str(port), "--data", str(data),

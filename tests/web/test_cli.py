@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -54,14 +53,9 @@ def test_submit_reports_the_server_error(server):
     assert "401 unauthorized" in result.stderr
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
-
-def test_serve_runs_the_app_with_its_consumer(tmp_path):
-    port = _free_port()
+def test_serve_runs_the_app_with_its_consumer(tmp_path, pick_port):
+    port = pick_port()
     env = {**os.environ, "LIBSUMO_AS_TRACI": "quiet"}
     proc = subprocess.Popen([str(WAVEBENCH), "serve", "--port", str(port), "--data", str(tmp_path),
                              "--log-level", "info"], stderr=subprocess.PIPE, text=True, env=env)
@@ -87,11 +81,11 @@ def test_serve_runs_the_app_with_its_consumer(tmp_path):
     assert "Application shutdown complete" in rest, rest
 
 
-def test_serve_with_workers_consumes_once_and_every_worker_sees_changes(tmp_path, trajectory_files):
+def test_serve_with_workers_consumes_once_and_every_worker_sees_changes(tmp_path, trajectory_files, pick_port):
     from wavebench.client import Client
 
     admin = TokenStore.in_data_dir(tmp_path).create("admin", admin=True)
-    port = _free_port()
+    port = pick_port()
     url = f"http://127.0.0.1:{port}"
     board = f"{url}{API_PREFIX}/leaderboard/{SCENARIO}"
     env = {**os.environ, "LIBSUMO_AS_TRACI": "quiet"}
