@@ -62,7 +62,7 @@ FCD_RENAMES: dict[str, str] = {
 
 _GZIP_MAGIC = b"\x1f\x8b"
 _PARQUET_MAGIC = b"PAR1"
-_SNIFF_BYTES = 1 << 16
+_SNIFF_BYTES = 1 << 17  # room for a provenance line (at most 64 KiB) before the header
 _DELIMITERS = (",", ";", "\t")
 
 
@@ -125,7 +125,9 @@ def _head(path: Path) -> tuple[bytes, str | None]:
 
 def _csv_header(path: Path, head: bytes) -> tuple[list[str], str]:
     text = head.decode("utf-8", errors="replace").lstrip("\ufeff")
-    first = text.splitlines()[0] if text.strip() else ""
+    # Leading "#" lines are comments: a provenance line (wavebench.core.provenance) or notes.
+    lines = [line for line in text.splitlines() if not line.startswith("#")]
+    first = lines[0] if lines and text.strip() else ""
     if not first.strip():
         raise _fail(path, "the file is empty: no header and no data rows")
     delimiter = max(_DELIMITERS, key=first.count)

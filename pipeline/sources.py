@@ -133,6 +133,9 @@ def _csv_chunks(spec: SourceSpec, bad_rows: RowProblems) -> Iterator[RawChunk]:
     for block in _lines(spec):
         if names is None:
             block = block.removeprefix(b"\xef\xbb\xbf")
+            while block.startswith(b"#"):  # comment lines before the header (provenance, notes)
+                end = block.find(b"\n")
+                block = b"" if end < 0 else block[end + 1:]
             end = block.find(b"\n")
             header, block = (block, b"") if end < 0 else (block[: end + 1], block[end + 1:])
             # pyarrow parses the header too, so quoting rules match the data's.

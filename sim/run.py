@@ -20,12 +20,14 @@ from pathlib import Path
 from typing import Any
 
 from wavebench.core.scenarios import Scenario, get_scenario
+from wavebench.core.version import VERSION
 from wavebench.sim.car_following import make_model_params
 from wavebench.sim.controllers import Controller, make_controller
 from wavebench.sim.engine import Engine, EngineParams
 from wavebench.sim.failsafe import SafetyBounds
 from wavebench.sim.lanechange import MobilParams
 from wavebench.sim.params import params_from_overrides
+from wavebench.sim.provenance import run_record
 from wavebench.sim.recorder import Recorder
 from wavebench.sim.trajectory import TrajectoryWriter
 
@@ -190,7 +192,11 @@ def simulate(
     if out is None:
         loop(None)
     else:
-        with TrajectoryWriter(out, chunk_rows=chunk_rows) as writer:
+        record = run_record(scenario=sc, engine="numpy", engine_version=VERSION, controller=engine.controller,
+                            penetration=engine.penetration, seed=seed, duration=steps * engine.dt,
+                            human_model=human_model, human_params=engine.human_params, lc=engine.mobil,
+                            failsafe=engine.bounds, engine_params=engine.params)
+        with TrajectoryWriter(out, chunk_rows=chunk_rows, provenance=record) as writer:
             loop(Recorder(writer, engine.road, chunk_rows))
         rows = writer.rows
     inflow = engine.inflow

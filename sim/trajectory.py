@@ -22,6 +22,7 @@ import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -29,6 +30,7 @@ import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
+from wavebench.core import provenance as provenance_format
 from wavebench.core.trajectory import SCHEMA, TIME_DECIMALS
 
 #: The in-memory type of string columns on their way to Parquet.
@@ -103,10 +105,14 @@ class TrajectoryWriter:
     Args:
         path: destination; ``.parquet`` (:data:`PARQUET_WRITE_OPTIONS`) or ``.csv``.
         chunk_rows: rows buffered before a chunk is written (bounds the memory).
+        provenance: the run's ``wavebench.run`` record (:mod:`wavebench.core.provenance`): the
+            Parquet footer's key-value metadata, or a CSV's first line.
     """
 
-    def __init__(self, path: str | os.PathLike, chunk_rows: int = 250_000) -> None:
+    def __init__(self, path: str | os.PathLike, chunk_rows: int = 250_000,
+                 provenance: Mapping[str, Any] | None = None) -> None:
         self.path = Path(path)
+        self.provenance = dict(provenance) if provenance is not None else None
         self.format = trajectory_format(self.path)
         self.chunk_rows = int(chunk_rows)
         self.rows = 0
@@ -115,6 +121,7 @@ class TrajectoryWriter:
         self._pending_rows = 0
         self._tmp: Path | None = None
         self._sink = None
+        self._file = None  # CSV: the open temporary file (the provenance line goes first)
         # Parquet only: chunks waiting for the encoder thread (one at most) and its first error.
         self._chunks: queue.Queue[pa.Table | None] | None = None
         self._encoder: threading.Thread | None = None
@@ -132,7 +139,10 @@ class TrajectoryWriter:
             self._encoder = threading.Thread(target=self._encode, name="trajectory-encoder", daemon=True)
             self._encoder.start()
         else:
-            self._sink = pacsv.CSVWriter(self._tmp, SCHEMA)
+            self._file = self._tmp.open("wb")
+            if self.provenance is not None:
+                self._file.write(provenance_format.csv_line(self.provenance))
+            self._sink = pacsv.CSVWriter(self._file, SCHEMA)
         return self
 
     def write(self, columns: Mapping[str, np.ndarray | pa.Array | Sequence]) -> None:
@@ -223,7 +233,12 @@ class TrajectoryWriter:
                     self._flush()
             finally:
                 self._stop_encoder()
+                if self.format == "parquet" and self.provenance is not None and self._error is None:
+                    self._sink.add_key_value_metadata(
+                        {k.decode(): v.decode() for k, v in provenance_format.parquet_metadata(self.provenance).items()})
                 self._sink.close()
+                if self._file is not None:
+                    self._file.close()
             self._raise_encoder_error()
             ok = exc_type is None
         finally:

@@ -1,3 +1,5 @@
 """wavebench: simulate traffic waves, smooth them with sparse CAVs, rank the controllers."""
 
-__version__ = "0.1.0"
+from wavebench.core.version import VERSION as __version__
+
+__all__ = ["__version__"]
