@@ -247,3 +247,17 @@ class TrajectoryWriter:
                 os.replace(self._tmp, self.path)
             else:
                 self._tmp.unlink(missing_ok=True)
+
+
+def read_table(path: str | os.PathLike) -> pa.Table:
+    """A trajectory file written by :class:`TrajectoryWriter` as an Arrow table in ``SCHEMA``.
+
+    CSV files start with the provenance line (``#wavebench.run {...}``), which this skips; with
+    pandas, ``pd.read_csv(path, comment="#")`` does the same.
+    """
+    if trajectory_format(path) == "parquet":
+        return pq.read_table(path, schema=SCHEMA)
+    with open(path, "rb") as fh:
+        skip = 1 if fh.read(1) == b"#" else 0
+    return pacsv.read_csv(path, read_options=pacsv.ReadOptions(skip_rows=skip),
+                          convert_options=pacsv.ConvertOptions(column_types=SCHEMA))

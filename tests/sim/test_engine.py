@@ -15,7 +15,7 @@ from wavebench.sim.engine import Engine, EngineParams
 from wavebench.sim.failsafe import SafetyBounds
 from wavebench.sim.penetration import cav_mask
 from wavebench.sim.run import simulate
-from wavebench.sim.trajectory import TrajectoryWriter, dictionary_column
+from wavebench.sim.trajectory import TrajectoryWriter, dictionary_column, read_table
 
 #: Short runs: long enough for rings to interact and roads to fill past their first segment.
 SHORT = {"ring-22-v1": 60.0, "highway-1lane-v1": 150.0, "i210-5lane-v1": 120.0}
@@ -44,7 +44,7 @@ def test_no_collisions_no_negative_speeds(tmp_path, scenario_id, controller):
 def test_rows_follow_the_contract(tmp_path):
     out = tmp_path / "ring.csv"
     simulate("ring-22-v1", controller="follower-stopper", penetration=0.05, duration=8.0, out=out)
-    t = pacsv.read_csv(out, convert_options=pacsv.ConvertOptions(column_types=SCHEMA))
+    t = read_table(out)
     df = t.to_pandas()
     assert list(df.columns) == SCHEMA.names
     assert df["time_step"].nunique() == 21 and df.groupby("time_step").size().eq(22).all()

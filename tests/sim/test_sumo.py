@@ -6,7 +6,6 @@ import dataclasses
 import importlib.util
 
 import numpy as np
-import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 import pytest
 
@@ -15,6 +14,7 @@ from wavebench.core.trajectory import SCHEMA, vehicle_type_from_id
 from wavebench.sim import sumo
 from wavebench.sim.failsafe import SafetyBounds
 from wavebench.sim.sumo.network import build_network, read_lanes
+from wavebench.sim.trajectory import read_table
 
 pytestmark = pytest.mark.sumo
 
@@ -119,7 +119,7 @@ def test_highway_run_with_cavs_writes_csv_in_the_schema(tmp_path) -> None:
     out = tmp_path / "hw.csv"
     info = sumo.run(scenario, controller="follower-stopper", params={"v_des": 20.0},
                         penetration=0.1, duration=160.0, out=out)
-    table = pacsv.read_csv(out, convert_options=pacsv.ConvertOptions(column_types=SCHEMA))
+    table = read_table(out)
     assert table.schema.equals(SCHEMA)
     d = table.to_pandas()
     assert info.collisions == 0 and info.rows == len(d)

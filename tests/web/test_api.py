@@ -15,6 +15,7 @@ from fastapi.routing import APIRoute
 
 from wavebench.core.trajectory import REQUIRED
 from wavebench.pipeline.spool import Spool
+from wavebench.sim.trajectory import read_table
 from wavebench.web.paths import API_PREFIX
 
 
@@ -288,7 +289,7 @@ def test_bad_metadata_names_the_field(client, server):
 
 
 def test_broken_trajectory_is_rejected_with_file_row_column(client, server, pipeline):
-    table = pacsv.read_csv(server.seeded.files / "upload.csv").slice(0, 50).drop_columns(["speed"])
+    table = read_table(server.seeded.files / "upload.csv").slice(0, 50).drop_columns(["speed"])
     sink = io.BytesIO()
     pacsv.write_csv(table, sink)
     response = client.post(f"{API_PREFIX}/runs", headers=_auth(server.submit_token),
