@@ -42,7 +42,7 @@ def test_demo_ranks_its_runs_and_a_second_demo_reuses_them(tmp_path: Path) -> No
         assert mpg == sorted(mpg, reverse=True), "leaderboard is ranked by fleet mpg"
         assert [r["rank"] for r in rows] == list(range(1, len(rows) + 1))
         baseline = next(r for r in rows if r["is_baseline"])
-        assert abs(baseline["improvement_pct"]) < 1e-9
+        assert abs(baseline["fuel_saved_pct"]) < 1e-9
     finally:
         pipeline.close()
 

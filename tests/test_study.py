@@ -84,7 +84,7 @@ def test_study_runs_end_to_end_over_http(server, http_study):
     specs = paper_plan(SCENARIO, duration=DURATION, seed=3, penetrations=[0.1], v_des=[4, 6], gammas=[1.0])
     assert sorted(table["config_hash"]) == sorted(s.key for s in specs)
     assert table["fleet_mpg"].notna().all() and (table["fleet_mpg"] > 0).all()
-    assert table["is_baseline"].sum() == 1 and table.loc[table["is_baseline"], "improvement_pct"].item() == 0
+    assert table["is_baseline"].sum() == 1 and table.loc[table["is_baseline"], "fuel_saved_pct"].item() == 0
 
     # The server ranks the same runs; the study's baseline became the fresh server's baseline, so
     # the leaderboard's improvements are the study table's.
@@ -95,7 +95,7 @@ def test_study_runs_end_to_end_over_http(server, http_study):
     mpgs = [row["fuel_economy_mpg"] for row in board["rows"]]
     assert mpgs == sorted(mpgs, reverse=True)
     for _, row in table[~table["is_baseline"]].iterrows():
-        assert ranked[row["run_id"]]["improvement_pct"] == pytest.approx(row["improvement_pct"], rel=1e-9)
+        assert ranked[row["run_id"]]["fuel_saved_pct"] == pytest.approx(row["fuel_saved_pct"], rel=1e-9)
         assert bool(ranked[row["run_id"]]["inflow_drop"]) == row["inflow_drop"]  # null: no throughput on a ring
         assert bool(ranked[row["run_id"]]["speed_drop"]) == row["speed_drop"]
 

@@ -1,6 +1,7 @@
 -- leaderboard: runs of one scenario and distribution ranked by network fuel economy, each
 --              compared with the scenario's baseline run.
--- Purpose: the paper's leaderboard: improvement = 100 (1 - baseline_mpg / mpg) [%], throughput
+-- Purpose: the paper's leaderboard: mpg change = 100 (mpg / baseline_mpg - 1) [%], fuel saved =
+--          100 (1 - baseline_mpg / mpg) [%] (fuel per mile), throughput
 --          and speed change = 100 (run - base) / base [%]; a run whose inflow or network speed
 --          dropped by more than $drop_threshold_pct is flagged (it bought fuel with mobility).
 --          If several runs are marked as baseline, the one with the smallest run_id is used;
@@ -32,7 +33,8 @@ compared AS (
     SELECT
         r.*,
         b.baseline_run_id,
-        100.0 * (1.0 - b.baseline_mpg / nullif(r.fuel_economy_mpg, 0)) AS improvement_pct,
+        100.0 * (r.fuel_economy_mpg / nullif(b.baseline_mpg, 0) - 1.0) AS mpg_change_pct,
+        100.0 * (1.0 - b.baseline_mpg / nullif(r.fuel_economy_mpg, 0)) AS fuel_saved_pct,
         100.0 * (r.throughput_veh_per_hour - b.baseline_throughput) / nullif(b.baseline_throughput, 0)
             AS throughput_change_pct,
         100.0 * (r.avg_speed_m_per_s - b.baseline_speed) / nullif(b.baseline_speed, 0) AS speed_change_pct

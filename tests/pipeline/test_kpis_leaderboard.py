@@ -39,9 +39,9 @@ def test_runs_are_ranked_by_mpg_and_compared_with_the_baseline(con):
     rows = {r["run_id"]: r for r in table.to_pylist()}
     assert [r["run_id"] for r in table.to_pylist()] == ["fs-slow", "idmr", "base", "worse"]
     assert [r["rank"] for r in table.to_pylist()] == [1, 2, 3, 4]
-    assert rows["fs-slow"]["improvement_pct"] == pytest.approx(100 * (1 - 40.0 / 50.0))  # 20 %
-    assert rows["worse"]["improvement_pct"] == pytest.approx(100 * (1 - 40.0 / 32.0))  # -25 %
-    assert rows["base"]["improvement_pct"] == pytest.approx(0.0)
+    assert rows["fs-slow"]["fuel_saved_pct"] == pytest.approx(100 * (1 - 40.0 / 50.0))  # 20 %
+    assert rows["worse"]["fuel_saved_pct"] == pytest.approx(100 * (1 - 40.0 / 32.0))  # -25 %
+    assert rows["base"]["fuel_saved_pct"] == pytest.approx(0.0)
     assert rows["fs-slow"]["throughput_change_pct"] == pytest.approx(-15.0)
     assert rows["idmr"]["speed_change_pct"] == pytest.approx(-15.0)
     assert rows["fs-slow"]["speed_change_pct"] == pytest.approx(-5.0)
@@ -65,7 +65,7 @@ def test_drops_of_more_than_ten_percent_are_flagged(con):
 def test_without_a_baseline_comparisons_are_null(con):
     table = leaderboard(con, run_kpis(ROWS[1:4]), "i210", "fleet-mix-v1")
     assert table.num_rows == 3
-    assert all(r["improvement_pct"] is None and r["inflow_drop"] is None for r in table.to_pylist())
+    assert all(r["fuel_saved_pct"] is None and r["inflow_drop"] is None for r in table.to_pylist())
 
 
 def test_other_scenarios_and_distributions_are_left_out_and_a_relation_is_accepted(con):

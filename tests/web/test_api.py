@@ -120,10 +120,10 @@ def test_leaderboard_ranks_by_fleet_mpg_against_the_baseline(client, server):
     assert [r["rank"] for r in board["rows"]][:3] == [1, 2, 3]
     assert board["baseline"]["run_id"] == s.baseline
     base = rows[s.baseline]
-    assert base["improvement_pct"] == 0.0 and base["is_baseline"]
+    assert base["fuel_saved_pct"] == 0.0 and base["is_baseline"]
     smooth = rows[s.smooth]
     assert smooth["params"] == {"v_des": 5.0} and smooth["submitter"] == "lab-b"
-    assert abs(smooth["improvement_pct"] - 100 * (1 - base["fuel_economy_mpg"] / smooth["fuel_economy_mpg"])) < 1e-6
+    assert abs(smooth["fuel_saved_pct"] - 100 * (1 - base["fuel_economy_mpg"] / smooth["fuel_economy_mpg"])) < 1e-6
     rough = rows[s.rough]  # 9 m/s against the baseline's 12 m/s: a 25 % speed drop, flagged black
     assert rough["speed_change_pct"] < -10 and rough["speed_drop"]
     assert not smooth["speed_drop"]

@@ -65,7 +65,7 @@ def register(app: typer.Typer) -> None:
                 table.add_column(col, no_wrap=col == "controller")
             for r in rows:
                 table.add_row(str(r.get("rank", "")), str(r.get("controller")),
-                              _fmt(r.get("fuel_economy_mpg")), _fmt(r.get("improvement_pct")),
+                              _fmt(r.get("fuel_economy_mpg")), _fmt(r.get("fuel_saved_pct")),
                               _fmt(r.get("throughput_veh_per_hour"), 0), _fmt(r.get("avg_speed_m_per_s")))
             console.print(table)
             console.print(f"[bold green]Leaderboard:[/] {url}/leaderboard/{scenario}")

@@ -116,7 +116,7 @@ def build_plotly(table: pd.DataFrame, scenario_id: str):
             fig.add_trace(go.Scatter(
                 x=line["v_des_m_per_s"], y=line["fleet_mpg"], mode="lines+markers", name=variant,
                 legendgroup=variant, showlegend=col == 1, line={"color": _color(variant, i)},
-                customdata=line[["improvement_pct", "throughput_change_pct", "speed_change_pct", "run_id"]],
+                customdata=line[["fuel_saved_pct", "throughput_change_pct", "speed_change_pct", "run_id"]],
                 hovertemplate=(f"{variant}<br>v_des %{{x}} m/s<br>%{{y:.2f}} mpg<br>improvement "
                                "%{customdata[0]:.1f} %<br>inflow %{customdata[1]:+.1f} %<br>speed "
                                "%{customdata[2]:+.1f} %<br>run %{customdata[3]}<extra></extra>"),

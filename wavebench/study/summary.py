@@ -52,20 +52,20 @@ def render_summary(table: pd.DataFrame, scenario_id: str, failed: Sequence[Entry
         lines.append(f"## {100 * p:g} % CAVs")
         lines.append("")
         lines.append(f"- Best: {_run_text(best)}: {best['fleet_mpg']:.2f} mpg, improvement "
-                     f"{_pct(best['improvement_pct'])}" + (f" (flagged: {_flags(best)})" if _flags(best) else "")
+                     f"{_pct(best['fuel_saved_pct'])}" + (f" (flagged: {_flags(best)})" if _flags(best) else "")
                      + ".")
         clean = panel[~panel["inflow_drop"] & ~panel["speed_drop"]]
         if len(clean) and clean.index[clean["fleet_mpg"].argmax()] != best.name:
             good = clean.loc[clean["fleet_mpg"].idxmax()]
             lines.append(f"- Best without a >10 % inflow or speed drop: {_run_text(good)}: "
-                         f"{good['fleet_mpg']:.2f} mpg, improvement {_pct(good['improvement_pct'])}.")
+                         f"{good['fleet_mpg']:.2f} mpg, improvement {_pct(good['fuel_saved_pct'])}.")
         elif not len(clean):
             lines.append("- Every run at this penetration dropped inflow or speed by more than 10 %.")
         for variant in dict.fromkeys(panel["variant"]):
             line = panel[panel["variant"] == variant]
             top = line.loc[line["fleet_mpg"].idxmax()]
             lines.append(f"- {variant}: best at v_des = {top['v_des_m_per_s']:g} m/s "
-                         f"({top['fleet_mpg']:.2f} mpg, {_pct(top['improvement_pct'])}).")
+                         f"({top['fleet_mpg']:.2f} mpg, {_pct(top['fuel_saved_pct'])}).")
         lines.append("")
     flagged = runs[runs["inflow_drop"] | runs["speed_drop"]]
     lines.append("## Flagged runs (> 10 % drop against the baseline)")

@@ -30,7 +30,7 @@ from wavebench.study.manifest import Entry
 #: Columns of ``table.csv``, in order.
 COLUMNS: tuple[str, ...] = (
     "config_hash", "run_id", "variant", "controller", "penetration", "v_des_m_per_s", "gamma_per_s", "seed",
-    "duration_s", "fleet_mpg", "improvement_pct", "throughput_veh_per_hour", "throughput_change_pct",
+    "duration_s", "fleet_mpg", "fuel_saved_pct", "throughput_veh_per_hour", "throughput_change_pct",
     "avg_speed_m_per_s", "speed_change_pct", "distance_weighted_speed_m_per_s", "inflow_drop", "speed_drop",
     "is_baseline", "sim_wall_s", "energy_version", "query_version",
 )
@@ -92,7 +92,7 @@ def build_table(entries: Sequence[Entry], distribution_id: str = DEFAULT_DISTRIB
             "controller": e.spec.controller or "", "penetration": e.spec.penetration,
             "v_des_m_per_s": e.spec.v_des, "gamma_per_s": e.spec.gamma, "seed": e.spec.seed,
             "duration_s": e.spec.duration, "fleet_mpg": r["fuel_economy_mpg"],
-            "improvement_pct": r["improvement_pct"], "throughput_veh_per_hour": r["throughput_veh_per_hour"],
+            "fuel_saved_pct": r["fuel_saved_pct"], "throughput_veh_per_hour": r["throughput_veh_per_hour"],
             "throughput_change_pct": r["throughput_change_pct"], "avg_speed_m_per_s": r["avg_speed_m_per_s"],
             "speed_change_pct": r["speed_change_pct"],
             "distance_weighted_speed_m_per_s": _number(s.get("distance_weighted_speed_m_per_s")),
