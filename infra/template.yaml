@@ -241,11 +241,14 @@ Resources:
             - {Name: run_id, Type: string}
             - {Name: scenario_id, Type: string}
             - {Name: distribution_id, Type: string}
+            - {Name: entry_id, Type: string}
             - {Name: controller, Type: string}
+            - {Name: seed, Type: bigint}
             - {Name: is_baseline, Type: boolean}
             - {Name: engine, Type: string}
             - {Name: submitter, Type: string}
             - {Name: penetration, Type: double}
+            - {Name: measured_penetration, Type: double}
             - {Name: fuel_economy_mpg, Type: double}
             - {Name: throughput_veh_per_hour, Type: double}
             - {Name: avg_speed_m_per_s, Type: double}
@@ -260,6 +263,7 @@ Resources:
             - {Name: vmt_miles, Type: double}
             - {Name: worst_safety_value_m, Type: double}
             - {Name: vehicles_counted, Type: bigint}
+            - {Name: cavs_counted, Type: bigint}
             - {Name: energy_version, Type: string}
             - {Name: query_version, Type: string}
 

@@ -36,6 +36,8 @@ class Catalog:
         self._sql = statements("store/catalog.sql")
         self._con = connect_sqlite(self.path)
         self._con.executescript(self._sql["schema"])
+        if "reproduction" not in {r["name"] for r in self._con.execute(self._sql["columns"])}:
+            self._con.execute("ALTER TABLE runs ADD COLUMN reproduction TEXT")  # a catalog from an older version
         self._lock = threading.Lock()
 
     def _exec(self, name: str, params: dict | None = None):
@@ -55,6 +57,7 @@ class Catalog:
             "energy_version": doc.get("energy_version"), "query_version": doc.get("query_version"),
             "tables": json.dumps(doc.get("tables", [])), "attempts": doc.get("attempts", 0),
             "created_at": doc["created_at"], "updated_at": doc["updated_at"], "status_etag": etag,
+            "reproduction": json.dumps(doc["reproduction"]) if doc.get("reproduction") else None,
         }
         with self._lock:
             self._con.execute("BEGIN IMMEDIATE")
@@ -72,9 +75,6 @@ class Catalog:
                 raise
 
     def _record(self, row) -> Any:
-
-
-
         ev, qv = row["energy_version"], row["query_version"]
         raw = json.loads(row["metadata"])
         try:
@@ -88,6 +88,7 @@ class Catalog:
             stale=ev is not None and (ev != self.energy_version or qv != self.query_version),
             created_at=row["created_at"], updated_at=row["updated_at"], attempts=row["attempts"],
             is_baseline=bool(row["is_baseline"]),
+            reproduction=json.loads(row["reproduction"]) if row["reproduction"] else None,
         )
 
     def get(self, run_id: str):
@@ -113,9 +114,19 @@ class Catalog:
             row = json.loads(r["row"])
             row["is_baseline"] = bool(r["is_baseline"])
             row["params"] = json.loads(r["metadata"]).get("params") or {}
+            row["reproduction"] = json.loads(r["reproduction"]) if r["reproduction"] else None
             row["stale"] = r["energy_version"] != self.energy_version or r["query_version"] != self.query_version
             out.append(row)
         return out
+
+    def seed_runs(self, scenario_id: str, entry_id: str, seed: int) -> list[str]:
+        """Ids of the live runs (queued, processing, done) of an entry with this seed, oldest first."""
+        return [r["run_id"] for r in self._exec("seed_runs", {"scenario_id": scenario_id, "entry_id": entry_id,
+                                                               "seed": int(seed)})]
+
+    def entry_runs(self, entry_id: str) -> list:
+        """Every run of an entry (any status), oldest first, as records."""
+        return [self._record(r) for r in self._exec("entry_runs", {"entry_id": entry_id})]
 
     def counts_by_scenario(self) -> dict[str, dict[str, int]]:
         return {r["scenario_id"]: {"n_runs": r["n_runs"], "n_done": r["n_done"] or 0}

@@ -32,6 +32,12 @@ class KpiComputer(Protocol):
                  con: duckdb.DuckDBPyConnection | None = None) -> KpiResult: ...
 
 
+class JobQueue(Protocol):
+    """Where the pipeline queues its own jobs (:class:`wavebench.pipeline.queue.LocalQueue`, SQS)."""
+
+    def send(self, body: str, *, delay_s: float = 0.0) -> str: ...
+
+
 @dataclass
 class Deps:
     """The handler's parts.
@@ -46,6 +52,8 @@ class Deps:
         hold: called with the run id right after a run is claimed (test hook to stop a worker
             mid-run), or None.
         settings: the settings the parts were built from, when they were.
+        queue: the queue the pipeline's own jobs go to (:mod:`wavebench.pipeline.jobs`), or None
+            (then nothing is re-simulated).
     """
 
     store: ObjectStore
@@ -56,3 +64,13 @@ class Deps:
     query_version: str
     hold: Callable[[str], None] | None = None
     settings: PipelineSettings | None = field(default=None, repr=False)
+    queue: JobQueue | None = field(default=None, repr=False)
+
+    @property
+    def reproduce(self) -> bool:
+        """Whether done runs are re-simulated (a queue and the setting on)."""
+        return self.queue is not None and (self.settings is None or self.settings.reproduce)
+
+    @property
+    def job_delay_s(self) -> float:
+        return float(self.settings.reproduce_delay_s) if self.settings is not None else 0.0

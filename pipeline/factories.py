@@ -71,13 +71,12 @@ def build_parts(settings: PipelineSettings):
     states = RunStates(store, catalog)
     deps = Deps(store=store, states=states, convert=convert_to_parquet, compute=compute_kpis,
                 energy_version=energy_version, query_version=query_version,
-                hold=fifo_hold(settings.hold_fifo) if settings.hold_fifo else None, settings=settings)
+                hold=fifo_hold(settings.hold_fifo) if settings.hold_fifo else None, settings=settings,
+                queue=queue)
     return store, queue, catalog, deps
 
 
 def build_deps(settings: PipelineSettings) -> Deps:
-    """Handler dependencies only (the queue is not needed to handle an event)."""
-    _store, queue, _catalog, deps = build_parts(settings)
-    if not queue.remote:
-        queue.close()
+    """Handler dependencies (with the queue the handler sends its own jobs to)."""
+    _store, _queue, _catalog, deps = build_parts(settings)
     return deps

@@ -21,12 +21,14 @@ from typing import Any
 import duckdb
 from pydantic import ValidationError
 
-from wavebench.core.errors import NotFound, Problem, TrajectoryError
+from wavebench.core.errors import InvalidInput, NotFound, Problem, TrajectoryError
 from wavebench.core.scenarios import UnknownScenario, get_scenario
-from wavebench.pipeline import events, keys
+from wavebench.pipeline import events, jobs, keys, reproduce
 from wavebench.pipeline.deps import Deps
 from wavebench.pipeline.kpi_columns import rows_to_table, run_kpis_row
+from wavebench.pipeline.provenance import FROM_RECORD, read_record, resolve, scenario_fit
 from wavebench.pipeline.records import RunMetadata
+from wavebench.pipeline.reproduce import reproduce_run
 from wavebench.pipeline.trajectories import write_trajectory_energy
 
 log = logging.getLogger(__name__)
@@ -54,7 +56,10 @@ def handler(event: dict, context: Any, deps: Deps) -> dict:
         for record in records:
             try:
                 body = events.parse_body(record["body"])
-                if not events.is_test_event(body):
+                job = jobs.parse(body)
+                if job is not None:
+                    run_job(job, deps)
+                elif not events.is_test_event(body):
                     for ref in events.iter_objects(body):
                         process_object(ref, deps)
             except Exception:
@@ -65,6 +70,19 @@ def handler(event: dict, context: Any, deps: Deps) -> dict:
         return {"processed": []}
     outcomes = [process_object(ref, deps) for ref in events.iter_objects(event)]
     return {"processed": outcomes}
+
+
+def run_job(job: jobs.Job, deps: Deps) -> str:
+    """Run one of the pipeline's own jobs (:mod:`wavebench.pipeline.jobs`); returns what happened."""
+    if job.kind == jobs.REPROCESS:
+        return process_run(job.scenario_id, job.run_id, deps)
+    result = reproduce_run(job.run_id, deps)
+    return "skipped" if result is None else result["state"]
+
+
+def queue_reproduction(scenario_id: str, run_id: str, deps: Deps) -> None:
+    """Queue the low-priority re-simulation of a run that is done now."""
+    jobs.send(deps.queue, jobs.Job(jobs.REPRODUCE, scenario_id, run_id), deps.job_delay_s)
 
 
 def process_object(ref: events.ObjectRef, deps: Deps, *, force: bool = False) -> str:
@@ -117,6 +135,13 @@ def process_run(scenario_id: str, run_id: str, deps: Deps, *, force: bool = Fals
     if problems:
         deps.states.reject(doc, metadata_raw, problems)
         return "rejected"
+    if metadata.seed is not None:
+        twins = deps.states.catalog.seed_runs(scenario_id, metadata.entry_id, metadata.seed)
+        if twins and twins[0] != run_id:
+            deps.states.reject(doc, metadata_raw, [Problem(
+                f"duplicate: seed {metadata.seed} of entry {metadata.entry_id} is already run {twins[0]}; "
+                "an entry takes each seed once", file=metadata.filename, column="seed")])
+            return "rejected"
     if deps.hold is not None:
         deps.hold(run_id)
     try:
@@ -167,11 +192,16 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
         if keys.trajectory_suffix(metadata.filename) != keys.trajectory_suffix(trajectory_key):
             src = Path(tmp, keys.TRAJECTORY_STEM + keys.trajectory_suffix(trajectory_key))
         deps.store.download(trajectory_key, src)
+        _check_provenance(src, metadata)
         parquet = Path(tmp, "trajectory.parquet")
-        deps.convert(src, parquet, source_id=layout.run_id, run_id=layout.run_id, fmt=metadata.format)
+        report = deps.convert(src, parquet, source_id=layout.run_id, run_id=layout.run_id, fmt=metadata.format)
+        scenario = get_scenario(layout.scenario_id)
         con = duckdb.connect()
         try:
-            result = deps.compute(parquet, get_scenario(layout.scenario_id), con=con)
+            misfit = scenario_fit(con, str(parquet), scenario, getattr(report, "step", None), metadata.filename)
+            if misfit:
+                raise TrajectoryError(f"{metadata.filename}: the trajectory does not fit scenario {scenario.id}", misfit)
+            result = deps.compute(parquet, scenario, con=con)
             per_sample = Path(tmp, "trajectories.parquet")
             write_trajectory_energy(con, per_sample)
         finally:
@@ -187,7 +217,10 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
         deps.store.put_bytes(layout.result(keys.SUMMARY, ev, qv, ext="json"),
                              json.dumps(result.summary, indent=1, default=float).encode())
     deps.states.done(doc, metadata_raw, summary=result.summary, kpi_rows=rows, energy_version=ev,
-                     query_version=qv, tables=[keys.TRAJECTORIES, *tables])
+                     query_version=qv, tables=[keys.TRAJECTORIES, *tables],
+                     reproduction=reproduce.pending() if deps.reproduce else reproduce.turned_off())
+    if deps.reproduce:
+        queue_reproduction(layout.scenario_id, layout.run_id, deps)
     if metadata.is_baseline and not deps.store.exists(keys.baseline_key(layout.scenario_id)):
         # The first baseline submission of a scenario becomes its baseline; later ones need
         # an explicit set_baseline so a re-submission never silently moves the reference.
@@ -195,10 +228,34 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
     return "done"
 
 
+def _check_provenance(src: Path, metadata: RunMetadata) -> None:
+    """The stored file's provenance is the one its metadata was resolved with (or agrees with it).
+
+    Raises:
+        TrajectoryError: the record is broken, differs from the one read at submission, or (for
+            an object stored straight into the bucket) contradicts the metadata.
+    """
+    try:
+        record = read_record(src, metadata.filename)
+    except InvalidInput as exc:
+        raise TrajectoryError(exc.message, exc.problems) from None
+    if metadata.provenance is not None and record != metadata.provenance:
+        raise TrajectoryError(f"{metadata.filename}: the file's provenance record differs from the one read when "
+                              "it was submitted", [Problem("provenance changed after submission",
+                                                           file=metadata.filename, column="wavebench.run")])
+    if metadata.provenance is None and record is not None:
+        declared = metadata.model_dump(include=set(FROM_RECORD))
+        try:
+            resolve(declared, record, metadata.filename)
+        except InvalidInput as exc:
+            raise TrajectoryError(exc.message, exc.problems) from None
+
+
 def kpi_rows(run_id: str, metadata: RunMetadata, summary: dict, energy_version: str,
              query_version: str) -> list[dict]:
     """One ``run_kpis`` row per vehicle distribution of a KPI summary (the registry's columns)."""
     run = {"run_id": run_id, "scenario_id": metadata.scenario_id, "controller": metadata.controller,
+           "entry_id": metadata.entry_id, "seed": metadata.seed,
            "penetration": metadata.penetration, "engine": metadata.engine, "submitter": metadata.submitter,
            "submitted_at": metadata.submitted_at.isoformat(), "is_baseline": metadata.is_baseline,
            "energy_version": energy_version, "query_version": query_version}

@@ -60,16 +60,19 @@ class LocalQueue:
         self._sql = statements("store/queue.sql")
         self._con = connect_sqlite(self.path)
         self._con.executescript(self._sql["schema"])
+        if "priority" not in {r["name"] for r in self._con.execute(self._sql["columns"])}:
+            # a queue file from an older version
+            self._con.execute("ALTER TABLE messages ADD COLUMN priority INTEGER NOT NULL DEFAULT 0")
         self._lock = threading.Lock()
         self._sent = threading.Condition()
 
-    def send(self, body: str, *, delay_s: float = 0.0) -> str:
-        """Enqueue a message; returns its id."""
+    def send(self, body: str, *, delay_s: float = 0.0, priority: int = 0) -> str:
+        """Enqueue a message; returns its id. Visible messages are received lowest ``priority`` first."""
         message_id = str(uuid.uuid4())
         now = time.time()
         with self._lock:
             self._con.execute(self._sql["send"], {"message_id": message_id, "body": body, "now": now,
-                                                  "visible_at": now + delay_s})
+                                                  "visible_at": now + delay_s, "priority": int(priority)})
         with self._sent:
             self._sent.notify_all()
         return message_id

@@ -12,8 +12,9 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field, ValidationError, field_validator
+from pydantic import BaseModel, Field, ValidationError, computed_field, field_validator
 
+from wavebench.core import provenance
 from wavebench.core.scenarios import UnknownScenario, get_scenario
 
 RunStatus = Literal["queued", "processing", "done", "rejected", "failed"]
@@ -36,6 +37,8 @@ class RunMetadata(BaseModel):
         filename: the uploaded file's name (its extension tells the format when ``format`` is None).
         format: explicit input format (``"csv"``, ``"parquet"``, ``"fcd-xml"``, ...) or None to detect.
         notes: free text.
+        provenance: the file's ``wavebench.run`` record (:mod:`wavebench.core.provenance`) as read
+            at submission, or None for a file without one.
     """
 
     scenario_id: str
@@ -51,6 +54,36 @@ class RunMetadata(BaseModel):
     filename: str = "trajectory.csv"
     format: str | None = None
     notes: str = ""
+    provenance: dict[str, Any] | None = None
+
+    @property
+    def configuration(self) -> dict[str, Any]:
+        """What makes two runs the same experiment (their seeds aside): see :attr:`entry_id`.
+
+        Scenario id and the hash of its definition, controller, canonical controller parameters,
+        requested penetration, engine and the other model settings. From the provenance record
+        when the file has one; otherwise from the declared fields (the scenario as defined here).
+        """
+        record = self.provenance or {}
+        return {
+            "scenario_id": self.scenario_id,
+            "scenario_hash": record.get("scenario_hash") or provenance.scenario_hash(get_scenario(self.scenario_id)),
+            "controller": self.controller,
+            "params": self.params,
+            "penetration": round(float(self.penetration), 9),
+            "engine": self.engine,
+            "settings": record.get("settings"),
+        }
+
+    @computed_field  # stored with the metadata, so the catalog can find an entry's runs
+    @property
+    def entry_id(self) -> str:
+        """The entry the run is a seed of: a content hash of :attr:`configuration` (12 hex digits).
+
+        Energy and query versions are not part of it: an entry ranks only its runs computed with
+        the current versions, so the id stays when results are re-processed.
+        """
+        return "e" + provenance.content_hash(self.configuration, 12)
 
     @field_validator("scenario_id")
     @classmethod
@@ -116,6 +149,9 @@ class RunRecord(BaseModel):
         updated_at: UTC time of the last status change.
         attempts: how many times processing started.
         is_baseline: whether it is the scenario's current baseline.
+        reproduction: the server's re-simulation check (:mod:`wavebench.pipeline.reproduce`):
+            ``{"state": "reproduced" | "not reproduced" | "not checked" | "pending", "message",
+            "submitted_mpg", "resimulated_mpg", "tolerance", "checked_at"}``, or None before one.
     """
 
     run_id: str
@@ -130,6 +166,7 @@ class RunRecord(BaseModel):
     updated_at: datetime
     attempts: int = 0
     is_baseline: bool = False
+    reproduction: dict[str, Any] | None = None
 
 
 def new_run_id() -> str:

@@ -84,10 +84,21 @@ class RunStates:
         return self._write(doc, metadata)
 
     def done(self, doc: dict, metadata: dict, *, summary: dict, kpi_rows: list[dict], energy_version: str,
-             query_version: str, tables: list[str]) -> dict:
+             query_version: str, tables: list[str], reproduction: dict | None = None) -> dict:
         doc = dict(doc, status="done", reasons=[], energy_version=energy_version, query_version=query_version,
-                   tables=sorted(tables))
+                   tables=sorted(tables), reproduction=reproduction)
         return self._write(doc, metadata, summary=summary, kpi_rows=kpi_rows)
+
+    def set_reproduction(self, run_id: str, result: dict) -> None:
+        """Store a re-simulation outcome with a run (its status document, then the catalog)."""
+        doc = self.current(run_id)
+        if doc is None:
+            return
+        doc = dict(doc, reproduction=result, updated_at=_now())
+        info = self.store.put_bytes(keys.status_key(run_id), json.dumps(doc, indent=1).encode())
+        self._load(run_id, info.etag)
+        with self._changed:
+            self._changed.notify_all()
 
     def set_baseline(self, record):
         """Make a done run its scenario's baseline; returns the updated record."""

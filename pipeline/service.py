@@ -17,12 +17,14 @@ from typing import BinaryIO
 
 import pyarrow as pa
 
-from wavebench.core.errors import InvalidInput, NotFound
+from wavebench.core.errors import Conflict, InvalidInput, NotFound, Problem
 from wavebench.core.scenarios import SCENARIOS
 from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
-from wavebench.pipeline import keys
+from wavebench.pipeline import jobs, keys
 from wavebench.pipeline import leaderboard as ranking
+from wavebench.pipeline.entries import rank_entries
 from wavebench.pipeline.factories import build_parts
+from wavebench.pipeline.provenance import read_record, resolve
 from wavebench.pipeline.records import RunMetadata, RunRecord, new_run_id
 from wavebench.pipeline.reprocess import reprocess_runs
 from wavebench.pipeline.settings import PipelineSettings
@@ -95,6 +97,7 @@ class Pipeline:
         if spool.size == 0:
             raise InvalidInput("the uploaded trajectory is empty")
         spool.flush()
+        metadata = self.checked_metadata(spool, metadata)
         run_id = new_run_id()
         layout = keys.RunKeys(metadata.scenario_id, run_id)
         traj_key = layout.trajectory(metadata.filename)
@@ -106,6 +109,28 @@ class Pipeline:
             self._purge(layout, run_id)
             raise
         return record
+
+    def checked_metadata(self, spool: Spool, metadata: RunMetadata) -> RunMetadata:
+        """``metadata`` with the file's provenance applied, refused if it contradicts the file or
+        repeats a seed of its entry.
+
+        Raises:
+            InvalidInput: the declared fields contradict the file's provenance record.
+            Conflict: a live run of the same entry has the same seed.
+        """
+        if metadata.provenance is None:
+            record = read_record(spool.path, metadata.filename)
+            if record is not None:
+                declared = metadata.model_dump(include=metadata.model_fields_set - {"provenance"})
+                metadata = RunMetadata(**resolve(declared, record, metadata.filename))
+        if metadata.seed is not None:
+            self.deps.states.sync_all()
+            twins = self.catalog.seed_runs(metadata.scenario_id, metadata.entry_id, metadata.seed)
+            if twins:
+                raise Conflict(f"{metadata.filename}: duplicate: seed {metadata.seed} of entry {metadata.entry_id} "
+                               f"is already run {twins[0]}; an entry takes each seed once",
+                               [Problem("duplicate seed", file=metadata.filename, column="seed")])
+        return metadata
 
     # --- reads ------------------------------------------------------------------------------
 
@@ -127,6 +152,28 @@ class Pipeline:
         """Ranked rows of done runs of a scenario (:func:`wavebench.pipeline.leaderboard.leaderboard`)."""
         self.deps.states.sync_all()
         return ranking.leaderboard(self.catalog, scenario_id, distribution_id)
+
+    def entries(self, scenario_id: str, distribution_id: str = DEFAULT_DISTRIBUTION) -> dict:
+        """Ranked entries of a scenario (:func:`wavebench.pipeline.entries.rank_entries`)."""
+        self.deps.states.sync_all()
+        return rank_entries(self.catalog.kpi_rows(scenario_id, distribution_id))
+
+    def entry(self, entry_id: str, distribution_id: str = DEFAULT_DISTRIBUTION) -> dict:
+        """One entry as ranked among its scenario's, with ``runs``: every run of it (any status).
+
+        Raises:
+            NotFound: no run belongs to this entry.
+        """
+        self.deps.states.sync_all()
+        runs = self.catalog.entry_runs(entry_id)
+        if not runs:
+            raise NotFound(f"no entry {entry_id!r}")
+        scenario_id = runs[0].metadata.scenario_id
+        ranked = rank_entries(self.catalog.kpi_rows(scenario_id, distribution_id))
+        found = next((e for e in ranked["entries"] if e["entry_id"] == entry_id), None)
+        return {"entry_id": entry_id, "scenario_id": scenario_id, "distribution_id": distribution_id,
+                "ranked": found, "n_entries": len(ranked["entries"]),
+                "baseline_entry_id": ranked["baseline_entry_id"], "runs": runs}
 
     def baseline(self, scenario_id: str) -> RunRecord | None:
         """The scenario's current baseline run, or None."""
@@ -202,11 +249,28 @@ class Pipeline:
 
     # --- embedded consumer ------------------------------------------------------------------
 
+    def queue_stale(self) -> list[str]:
+        """Queue background re-processing of every done run whose results are stale.
+
+        Stale runs (computed with an older energy-model or query version) are never ranked; the
+        leaderboard lists them as awaiting re-processing until their job has run. Returns their ids.
+        """
+        self.deps.states.sync_all()
+        stale = [r for r in self.catalog.list(status="done") if r.stale]
+        for record in stale:
+            jobs.send(self.queue, jobs.Job(jobs.REPROCESS, record.metadata.scenario_id, record.run_id),
+                      self.deps.job_delay_s)
+        return [r.run_id for r in stale]
+
     def start_consumer(self) -> None:
-        """Start a background thread that consumes the queue with the handler (idempotent)."""
+        """Start a background thread that consumes the queue with the handler (idempotent).
+
+        Stale runs are queued for re-processing first (:meth:`queue_stale`).
+        """
 
         with self._consumer_lock:
             if self._consumer is None:
+                self.queue_stale()
                 self._consumer = Worker(self.queue, self.deps, self.settings)
                 self._consumer.start()
 

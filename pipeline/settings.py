@@ -35,6 +35,10 @@ class PipelineSettings(BaseSettings):
         wait_time_s: [s] long-polling wait of one receive (SQS allows at most 20).
         poll_interval_s: [s] how often waits re-check state written by other processes.
         worker_threads: receive loops of one worker process.
+        reproduce: re-simulate every done run whose provenance allows it and compare its KPIs
+            (:mod:`wavebench.pipeline.reproduce`); on by default.
+        reproduce_delay_s: [s] on SQS, which has no priorities, the delay the pipeline's own
+            jobs are sent with so that fresh uploads go first (the local queue uses a priority).
         hold_fifo: test hook: after claiming a run the handler blocks reading this FIFO until its
             writer closes it, so a test can kill a worker mid-run deterministically.
     """
@@ -54,6 +58,8 @@ class PipelineSettings(BaseSettings):
     wait_time_s: int = Field(default=5, ge=0, le=20)
     poll_interval_s: float = Field(default=0.25, gt=0, le=60)
     worker_threads: int = Field(default=1, ge=1, le=64)
+    reproduce: bool = True
+    reproduce_delay_s: int = Field(default=60, ge=0, le=900)
     hold_fifo: Path | None = None
 
     @model_validator(mode="after")

@@ -12,6 +12,7 @@ import json
 from pydantic import ValidationError
 
 from wavebench.core.errors import Forbidden, InvalidInput, Problem
+from wavebench.pipeline.provenance import resolve
 from wavebench.pipeline.records import RunMetadata
 from wavebench.web.auth import Principal
 from wavebench.web.errors import invalid_from_validation
@@ -62,16 +63,20 @@ def _flag(text: str) -> bool:
     raise InvalidInput(f"is_baseline must be true or false, got {text!r}", [Problem("not a boolean", column="is_baseline")])
 
 
-def metadata_from_fields(fields: dict[str, list[str]], filename: str, principal: Principal) -> RunMetadata:
+def metadata_from_fields(fields: dict[str, list[str]], filename: str, principal: Principal,
+                         record: dict | None = None) -> RunMetadata:
     """Validated metadata of an upload.
 
     Args:
         fields: form fields or query parameters, each with all its values.
         filename: the uploaded file's name (may be empty for a raw body without ``filename``).
         principal: the token's holder, recorded as submitter.
+        record: the file's provenance record (:func:`wavebench.pipeline.provenance.read_record`);
+            fields it carries may be left out, and a field that contradicts it is refused.
 
     Raises:
-        InvalidInput: an unknown or invalid field; the problem names the field as ``column``.
+        InvalidInput: an unknown or invalid field (the problem names it as ``column``), or a
+            declared value that contradicts the file.
         Forbidden: ``is_baseline`` from a token that is not an admin's.
     """
     unknown = sorted(set(fields) - set(FIELDS))
@@ -80,12 +85,16 @@ def metadata_from_fields(fields: dict[str, list[str]], filename: str, principal:
                            [Problem("unknown field", column=name) for name in unknown])
     last = {k: v[-1] for k, v in fields.items() if v}
     given: dict[str, object] = {k: last[k] for k in ("controller", "engine", "engine_version", "format", "notes")
-                                if k in last}
-    given["scenario_id"] = last.get("scenario_id", last.get("scenario", ""))
-    given["params"] = params_from_fields(fields)
+                                if k in last and last[k].strip()}
+    scenario = last.get("scenario_id", last.get("scenario", "")).strip()
+    if scenario:
+        given["scenario_id"] = scenario
+    params = params_from_fields(fields)
+    if params:
+        given["params"] = params
     for name in ("penetration", "seed"):
         if last.get(name, "").strip():
-            given[name] = last[name]
+            given[name] = _number(name, last[name])
     given["is_baseline"] = _flag(last.get("is_baseline", ""))
     name = last.get("filename") or filename
     if name:
@@ -93,7 +102,16 @@ def metadata_from_fields(fields: dict[str, list[str]], filename: str, principal:
     given["submitter"] = principal.name
     if given["is_baseline"] and not principal.admin:
         raise Forbidden(f"token {principal.name!r} may submit runs but only an admin token may submit a baseline")
+    resolved = resolve(given, record, str(given.get("filename") or "the upload"))
     try:
-        return RunMetadata(**given)
+        return RunMetadata(**resolved)
     except ValidationError as exc:
         raise invalid_from_validation(exc, "run metadata") from None
+
+
+def _number(name: str, text: str) -> float | int:
+    try:
+        value = float(text)
+    except ValueError:
+        raise InvalidInput(f"{name} must be a number, got {text!r}", [Problem("not a number", column=name)]) from None
+    return int(value) if name == "seed" and value.is_integer() else value

@@ -17,6 +17,7 @@ SELECT
         / nullif(sum(e.gallons ORDER BY e.id) FILTER (WHERE e.counted AND (e.vehicle_type = 'av' OR e.follows_cav)), 0)
         AS local_fuel_economy_mpg,
     count(e.id) FILTER (WHERE e.counted) AS vehicles_counted,
+    count(e.id) FILTER (WHERE e.counted AND e.vehicle_type = 'av') AS cavs_counted,
     count(e.id) FILTER (WHERE e.counted AND (e.vehicle_type = 'av' OR e.follows_cav)) AS local_vehicles_counted,
     coalesce(sum(e.miles ORDER BY e.id) FILTER (WHERE e.counted), 0) AS counted_miles,
     coalesce(sum(e.gallons ORDER BY e.id) FILTER (WHERE e.counted), 0) AS counted_gallons

@@ -10,6 +10,8 @@ SELECT
     f.fuel_economy_mpg,
     f.local_fuel_economy_mpg,
     f.vehicles_counted,
+    f.cavs_counted,
+    f.cavs_counted / nullif(f.vehicles_counted, 0) AS measured_penetration,
     f.local_vehicles_counted,
     i.percent_infeasible,
     t.throughput_veh_per_hour,

@@ -16,7 +16,8 @@ CREATE TABLE IF NOT EXISTS runs (
     attempts       INTEGER NOT NULL,
     created_at     TEXT NOT NULL,     -- ISO 8601 UTC
     updated_at     TEXT NOT NULL,
-    status_etag    TEXT               -- ETag of the status object this row was read from
+    status_etag    TEXT,              -- ETag of the status object this row was read from
+    reproduction   TEXT               -- JSON of the re-simulation check, or NULL before one
 );
 CREATE INDEX IF NOT EXISTS runs_scenario ON runs (scenario_id, created_at);
 CREATE TABLE IF NOT EXISTS run_kpis (
@@ -32,14 +33,18 @@ CREATE TABLE IF NOT EXISTS baselines (
 
 -- name: upsert_run
 INSERT INTO runs (run_id, scenario_id, status, metadata, reasons, summary, energy_version, query_version,
-                  tables, attempts, created_at, updated_at, status_etag)
+                  tables, attempts, created_at, updated_at, status_etag, reproduction)
 VALUES (:run_id, :scenario_id, :status, :metadata, :reasons, :summary, :energy_version, :query_version,
-        :tables, :attempts, :created_at, :updated_at, :status_etag)
+        :tables, :attempts, :created_at, :updated_at, :status_etag, :reproduction)
 ON CONFLICT (run_id) DO UPDATE SET
     status = excluded.status, metadata = excluded.metadata, reasons = excluded.reasons,
     summary = excluded.summary, energy_version = excluded.energy_version,
     query_version = excluded.query_version, tables = excluded.tables, attempts = excluded.attempts,
-    updated_at = excluded.updated_at, status_etag = excluded.status_etag;
+    updated_at = excluded.updated_at, status_etag = excluded.status_etag, reproduction = excluded.reproduction;
+
+-- name: columns
+-- The runs table's columns (a catalog file from before a column was added gets it added).
+SELECT name FROM pragma_table_info('runs');
 
 -- name: delete_kpis
 DELETE FROM run_kpis WHERE run_id = :run_id;
@@ -60,11 +65,25 @@ ORDER BY r.created_at DESC, r.run_id DESC
 LIMIT :limit;
 
 -- name: kpi_rows
-SELECT k.row, r.metadata, r.energy_version, r.query_version, (b.run_id IS NOT NULL) AS is_baseline
+SELECT k.row, r.metadata, r.energy_version, r.query_version, r.reproduction, (b.run_id IS NOT NULL) AS is_baseline
 FROM run_kpis k
 JOIN runs r ON r.run_id = k.run_id
 LEFT JOIN baselines b ON b.scenario_id = r.scenario_id AND b.run_id = r.run_id
 WHERE r.scenario_id = :scenario_id AND r.status = 'done' AND k.distribution_id = :distribution_id
+ORDER BY r.created_at, r.run_id;
+
+-- name: seed_runs
+-- Live runs (queued, processing or done) of one entry with one seed, oldest first.
+SELECT run_id, status, created_at FROM runs
+WHERE scenario_id = :scenario_id AND json_extract(metadata, '$.entry_id') = :entry_id
+  AND json_extract(metadata, '$.seed') = :seed AND status IN ('queued', 'processing', 'done')
+ORDER BY created_at, run_id;
+
+-- name: entry_runs
+-- Every run of one entry, whatever its status, oldest first.
+SELECT r.*, (b.run_id IS NOT NULL) AS is_baseline
+FROM runs r LEFT JOIN baselines b ON b.scenario_id = r.scenario_id AND b.run_id = r.run_id
+WHERE json_extract(r.metadata, '$.entry_id') = :entry_id
 ORDER BY r.created_at, r.run_id;
 
 -- name: counts_by_scenario

@@ -9,7 +9,8 @@ CREATE TABLE IF NOT EXISTS messages (
     sent_at       REAL NOT NULL,      -- [s] unix time
     visible_at    REAL NOT NULL,      -- [s] unix time the message may be received again
     receive_count INTEGER NOT NULL DEFAULT 0,
-    receipt       TEXT                -- handle of the latest receive; changes on every receive
+    receipt       TEXT,               -- handle of the latest receive; changes on every receive
+    priority      INTEGER NOT NULL DEFAULT 0  -- lower first: S3 events 0, the pipeline's own jobs later
 );
 CREATE INDEX IF NOT EXISTS messages_visible ON messages (visible_at);
 CREATE TABLE IF NOT EXISTS dead_letters (
@@ -21,7 +22,11 @@ CREATE TABLE IF NOT EXISTS dead_letters (
 );
 
 -- name: send
-INSERT INTO messages (message_id, body, sent_at, visible_at) VALUES (:message_id, :body, :now, :visible_at);
+INSERT INTO messages (message_id, body, sent_at, visible_at, priority)
+VALUES (:message_id, :body, :now, :visible_at, :priority);
+
+-- name: columns
+SELECT name FROM pragma_table_info('messages');
 
 -- name: exhausted
 SELECT message_id FROM messages WHERE visible_at <= :now AND receive_count >= :max_receives;
@@ -34,7 +39,7 @@ SELECT message_id, body, sent_at, receive_count, :now FROM messages WHERE messag
 DELETE FROM messages WHERE message_id = :message_id;
 
 -- name: visible
-SELECT message_id FROM messages WHERE visible_at <= :now ORDER BY sent_at, message_id LIMIT :limit;
+SELECT message_id FROM messages WHERE visible_at <= :now ORDER BY priority, sent_at, message_id LIMIT :limit;
 
 -- name: lease
 UPDATE messages SET visible_at = :visible_at, receive_count = receive_count + 1, receipt = :receipt

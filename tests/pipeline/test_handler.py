@@ -52,7 +52,8 @@ def pipeline(local_settings):
 def test_upload_is_processed_and_results_are_readable(pipeline, ring_csv, local_settings) -> None:
     record = submit(pipeline, ring_csv, is_baseline=True)
     assert record.status == "queued"
-    assert pipeline.process_pending(60) == 2  # metadata.json's and the trajectory's events
+    # metadata.json's and the trajectory's events, then the low-priority re-simulation job
+    assert pipeline.process_pending(60) == 3
     run = pipeline.get_run(record.run_id)
     assert run.status == "done" and run.reasons == [] and run.attempts == 1 and not run.stale
     mpg = run.summary["fuel_economy_mpg"]["fleet-mix-v1"]

@@ -1,0 +1,187 @@
+"""Provenance over the real server: fields read from the file, contradictions and misfits refused,
+duplicate seeds refused, and the server reproducing (or not) what it ranks through its queue.
+
+A server of its own (uvicorn on loopback, embedded consumer) so its entries do not mix with the
+other web tests' runs.
+"""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+import pyarrow.parquet as pq
+import pytest
+from conftest import serving
+
+from wavebench.core import provenance
+from wavebench.pipeline.records import RunMetadata
+from wavebench.pipeline.service import create_pipeline
+from wavebench.sim.run import simulate
+from wavebench.web.app import create_app
+from wavebench.web.auth import TokenStore
+from wavebench.web.paths import API_PREFIX
+from wavebench.web.settings import WebSettings
+
+RING = "ring-22-v1"
+#: [s] warm-up (300 s) plus a minute measured: a fraction of a second to simulate.
+DURATION = 360.0
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("provenance-runs")
+    for seed in (1, 2):
+        simulate(RING, "follower-stopper", 0.05, {"v_des": 5.0}, seed=seed, duration=DURATION,
+                 out=d / f"fs-seed{seed}.parquet")
+    simulate(RING, "follower-stopper", 0.05, {"v_des": 5.0}, seed=3, duration=DURATION, out=d / "fs-seed3.csv")
+    # Edited after simulation: every speed 5 % higher, provenance kept.
+    table = pq.read_table(d / "fs-seed2.parquet")
+    speed = table.column("speed").to_numpy() * 1.05
+    edited = table.set_column(table.schema.get_field_index("speed"), "speed", [speed])
+    pq.write_table(edited.replace_schema_metadata(table.schema.metadata), d / "edited-seed2.parquet")
+    # Provenance stripped: only the declared fields tell what it is.
+    pq.write_table(table.replace_schema_metadata(None), d / "bare.parquet")
+    return d
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    data = tmp_path_factory.mktemp("provenance-data")
+    settings = WebSettings(data_dir=data, poll_interval_s=0.05)
+    pipe = create_pipeline(settings)
+    tokens = TokenStore.in_data_dir(data)
+    token = tokens.create("lab-p")
+    with serving(create_app(settings, pipeline=pipe)) as url, httpx.Client(base_url=url, timeout=60.0) as c:
+        c.headers["Authorization"] = f"Bearer {token}"
+        yield c, pipe
+    pipe.close()
+
+
+def _upload(client, path, **fields):
+    with path.open("rb") as fh:
+        return client.post(f"{API_PREFIX}/runs", data={k: str(v) for k, v in fields.items()},
+                           files={"file": (path.name, fh, "application/octet-stream")})
+
+
+def _reproduction(pipe, run_id, timeout_s=120.0):
+    """The run's reproduction outcome once its job has run (bounded wait on state changes)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        record = pipe.get_run(run_id)
+        state = (record.reproduction or {}).get("state")
+        if record.status in ("rejected", "failed") or state not in (None, "pending"):
+            return record
+        assert time.monotonic() < deadline, f"run {run_id} still {record.status}, reproduction {state}"
+        pipe.deps.states.wait_for_change(0.2)
+
+
+def test_fields_come_from_the_file_and_the_run_is_reproduced(site, files):
+    client, pipe = site
+    r = _upload(client, files / "fs-seed1.parquet")
+    assert r.status_code == 202, r.text
+    run = _reproduction(pipe, r.json()["run_id"])
+    assert run.status == "done", run.reasons
+    meta = run.metadata
+    assert (meta.scenario_id, meta.controller, meta.penetration, meta.seed, meta.engine) == (
+        RING, "follower-stopper", 0.05, 1, "numpy")
+    assert meta.params["v_des"] == 5.0 and meta.params["dx10"] == 4.5  # canonical: defaults included
+    assert run.summary["measured_penetration"] == pytest.approx(1 / 22)
+    assert run.reproduction["state"] == "reproduced", run.reproduction
+    assert run.reproduction["resimulated_mpg"] == pytest.approx(run.reproduction["submitted_mpg"], rel=1e-9)
+
+
+def test_csv_provenance_line_is_read(site, files):
+    client, pipe = site
+    r = _upload(client, files / "fs-seed3.csv")
+    assert r.status_code == 202, r.text
+    run = _reproduction(pipe, r.json()["run_id"])
+    assert run.status == "done" and run.metadata.seed == 3 and run.reproduction["state"] == "reproduced"
+
+
+def test_an_edited_trajectory_is_not_reproduced(site, files):
+    client, pipe = site
+    r = _upload(client, files / "edited-seed2.parquet")
+    assert r.status_code == 202, r.text
+    run = _reproduction(pipe, r.json()["run_id"])
+    assert run.status == "done", run.reasons
+    message = run.reproduction["message"]
+    assert run.reproduction["state"] == "not reproduced"
+    assert message.startswith("not reproduced (fleet mpg ") and "submitted" in message and "re-simulated" in message
+    assert run.reproduction["submitted_mpg"] != pytest.approx(run.reproduction["resimulated_mpg"], rel=1e-6)
+
+
+@pytest.mark.parametrize(("field", "value", "recorded"), [
+    ("controller", "idm-relaxation", "follower-stopper"),
+    ("penetration", 0.1, 0.05),
+    ("seed", 7, 1),
+    ("scenario_id", "i210-5lane-v1", RING),
+])
+def test_a_declared_value_contradicting_the_file_is_refused_naming_both(site, files, field, value, recorded):
+    client, _ = site
+    r = _upload(client, files / "fs-seed1.parquet", **{field: value})
+    assert r.status_code == 400, r.text
+    problems = r.json()["error"]["problems"]
+    mine = [p for p in problems if p["column"] == field]
+    assert mine, problems
+    assert repr(value) in mine[0]["message"] and repr(recorded) in mine[0]["message"]
+    assert mine[0]["file"] == "fs-seed1.parquet"
+
+
+def test_a_declared_param_contradicting_the_file_is_refused(site, files):
+    client, _ = site
+    r = _upload(client, files / "fs-seed1.parquet", params='{"v_des": 7}')
+    assert r.status_code == 400, r.text
+    assert any("v_des" in p["message"] and "7" in p["message"] and "5" in p["message"]
+               for p in r.json()["error"]["problems"])
+
+
+def test_a_ring_run_submitted_as_i210_is_rejected_saying_what_did_not_fit(site, files):
+    client, pipe = site
+    r = _upload(client, files / "bare.parquet", scenario_id="i210-5lane-v1", controller="follower-stopper",
+                penetration=0.05)
+    assert r.status_code == 202, r.text
+    run = pipe.wait_until_processed(r.json()["run_id"], timeout_s=120)
+    assert run.status == "rejected"
+    messages = " | ".join(p["message"] for p in run.reasons)
+    assert "edge_id 'ring'" in messages and "i210-5lane-v1" in messages
+    assert "measured domain" in messages or "positions" in messages
+
+
+def test_without_provenance_the_scenario_and_controller_are_required(site, files):
+    client, _ = site
+    r = _upload(client, files / "bare.parquet")
+    assert r.status_code == 400
+    columns = {p["column"] for p in r.json()["error"]["problems"]}
+    assert {"scenario_id", "controller"} <= columns
+
+
+def test_a_second_run_with_the_same_seed_is_refused_as_a_duplicate(site, files):
+    client, pipe = site
+    first = _upload(client, files / "fs-seed1.parquet")
+    # The first upload of seed 1 may be this one or the one of an earlier test: either way, now
+    # there is a live run of seed 1 in this entry, so this one is refused (or, if it is the first,
+    # the next one is).
+    second = _upload(client, files / "fs-seed1.parquet")
+    assert second.status_code == 409, second.text
+    assert "duplicate" in second.json()["error"]["message"] and "seed 1" in second.json()["error"]["message"]
+    assert first.status_code in (202, 409)
+
+
+def test_reproduction_can_be_turned_off(tmp_path, files):
+    settings = WebSettings(data_dir=tmp_path, reproduce=False)
+    pipe = create_pipeline(settings)
+    try:
+        with (files / "fs-seed1.parquet").open("rb") as fh:
+            record = pipe.submit(fh, _metadata_from(files / "fs-seed1.parquet"))
+        pipe.process_pending(timeout_s=60)
+        run = pipe.get_run(record.run_id)
+        assert run.status == "done"
+        assert run.reproduction["state"] == "not checked" and "turned off" in run.reproduction["message"]
+    finally:
+        pipe.close()
+
+
+def _metadata_from(path):
+    record = provenance.read(path)
+    return RunMetadata(scenario_id=record["scenario_id"], controller=record["controller"], filename=path.name)
