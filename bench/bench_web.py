@@ -1,7 +1,7 @@
 """Leaderboard service under load, on loopback.
 
-Builds a store with 1,000 done runs of one scenario (a few processed by the real pipeline, the
-rest recorded through the same run-state path with varied KPIs), serves it with
+Builds a store with 1,000 done runs of one scenario in 200 entries of five seeds (a few processed
+by the real pipeline, the rest recorded through the same run-state path with varied KPIs), serves it with
 ``wavebench serve`` in its own process, and loads it with ``wrk`` (Debian package; ``make
 system`` installs it), a C load generator in a separate process, so that the generator does not
 compete with the server for the interpreter:
@@ -23,7 +23,7 @@ compete with the server for the interpreter:
 
 Goals: p99 < 50 ms for the JSON at 50 clients; run page data < 2 MB.
 
-Run: ``.venv/bin/python bench/bench_web.py [--runs 1000] [--clients 50] [--duration 10] [--hogs N]
+Run: ``.venv/bin/python bench/bench_web.py [--runs 1000] [--entries 200] [--clients 50] [--duration 10] [--hogs N]
 [--workers N] [--reuse DIR]``
 """
 
@@ -67,7 +67,7 @@ def _submit(pipeline, path: Path, scenario: str, **meta) -> str:
         return pipeline.submit(fh, RunMetadata(scenario_id=scenario, filename=path.name, **meta)).run_id
 
 
-def build_store(data_dir: Path, n_runs: int) -> tuple[str, str]:
+def build_store(data_dir: Path, n_runs: int, n_entries: int = 200) -> tuple[str, str]:
     """Process the seed runs, clone the rest; returns (an I-210 run id, its baseline's id)."""
     pipeline = create_pipeline(WebSettings(data_dir=data_dir))
     files = data_dir.parent / "trajectories"
@@ -96,18 +96,21 @@ def build_store(data_dir: Path, n_runs: int) -> tuple[str, str]:
                  for d in DISTRIBUTIONS}
     states = pipeline.deps.states
     rng = random.Random(7)
+    # n_entries configurations, each run as seeds 0, 1, ...: 1,000 runs in 200 entries of 5 seeds.
+    configs = [(rng.choice(["follower_stopper", "idm_relaxation", "pi_saturation"]), round(rng.uniform(3, 7), 2),
+                rng.choice([0.05, 0.075, 0.1]), rng.uniform(0.8, 1.25)) for _ in range(n_entries)]
     for k in range(n_runs - 2):
         run_id = new_run_id()
-        controller = rng.choice(["follower_stopper", "idm_relaxation", "pi_saturation"])
+        controller, v_des, penetration, level = configs[k % n_entries]
         meta = template.metadata.model_copy(update={
-            "controller": controller, "params": {"v_des": round(rng.uniform(3, 7), 2)},
-            "penetration": rng.choice([0.05, 0.075, 0.1]), "submitter": f"lab-{k % 17}", "is_baseline": False})
-        factor = rng.uniform(0.8, 1.25)
+            "controller": controller, "params": {"v_des": v_des}, "seed": k // n_entries,
+            "penetration": penetration, "submitter": f"lab-{k % 17}", "is_baseline": False, "provenance": None})
+        factor = level * rng.uniform(0.98, 1.02)
         kpi_rows = []
         for row in dist_rows.values():
             kpi_rows.append(dict(row, run_id=run_id, controller=controller, penetration=meta.penetration,
-                                 submitter=meta.submitter, is_baseline=False,
-                                 fuel_economy_mpg=row["fuel_economy_mpg"] * factor,
+                                 submitter=meta.submitter, is_baseline=False, entry_id=meta.entry_id,
+                                 seed=meta.seed, fuel_economy_mpg=row["fuel_economy_mpg"] * factor,
                                  avg_speed_m_per_s=row["avg_speed_m_per_s"] * rng.uniform(0.85, 1.05)))
         meta_json = meta.model_dump(mode="json")
         doc = states.claim(None, run_id, SCENARIO, meta_json)
@@ -229,6 +232,7 @@ def start_hogs(n: int, seconds: float) -> list[subprocess.Popen]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", type=int, default=1000)
+    parser.add_argument("--entries", type=int, default=200, help="configurations the runs are seeds of")
     parser.add_argument("--clients", type=int, default=50)
     parser.add_argument("--duration", type=int, default=10, help="[s] wrk run per endpoint")
     # One wrk thread drives 50 connections easily (epoll); on 2 cores a second one would take
@@ -247,7 +251,7 @@ def main() -> None:
         if args.reuse and marker.exists():
             i210, i210_base = marker.read_text().split()
         else:
-            i210, i210_base = build_store(data_dir, args.runs)
+            i210, i210_base = build_store(data_dir, args.runs, args.entries)
             marker.write_text(f"{i210} {i210_base}")
         gzip = {"Accept-Encoding": "gzip"}
         hogs: list[subprocess.Popen] = []
