@@ -127,7 +127,10 @@ Resources:
                   StringLike: {"s3:prefix": ["raw/*", "results/*", "status/*", "baselines/*"]}
               - Sid: ConsumeRunsQueue
                 Effect: Allow
-                Action: [sqs:ReceiveMessage, sqs:DeleteMessage, sqs:GetQueueAttributes, sqs:ChangeMessageVisibility]
+                # SendMessage: the pipeline queues its own low-priority jobs (re-simulation,
+                # background re-processing) on the same queue (wavebench.pipeline.jobs).
+                Action: [sqs:ReceiveMessage, sqs:DeleteMessage, sqs:GetQueueAttributes, sqs:ChangeMessageVisibility,
+                         sqs:SendMessage]
                 Resource: {"Fn::GetAtt": [RunsQueue, Arn]}
               - Sid: WriteOwnLogs
                 Effect: Allow

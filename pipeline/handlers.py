@@ -6,6 +6,10 @@ notification (S3 → SQS → Lambda), including the ``s3:TestEvent`` S3 sends wh
 configured. The same function runs in-process (embedded default), in ``wavebench worker`` and,
 through :mod:`wavebench.pipeline.aws_lambda`, as the Lambda of ``infra/template.yaml``.
 
+The queue also carries the pipeline's own jobs (:mod:`wavebench.pipeline.jobs`): re-simulating
+a done run from its provenance (:mod:`wavebench.pipeline.reproduce`) and re-processing a stale
+one; :func:`run_job` runs them.
+
 It is idempotent: results are keyed by run and versions, and a run already done with the current
 versions (or rejected) is left alone, so a redelivered event changes nothing.
 """
