@@ -92,7 +92,7 @@ def test_iam_is_least_privilege() -> None:
     assert '"*"' not in text and "s3:*" not in text and "sqs:*" not in text
     actions = {a for s in statements for a in ([s["Action"]] if isinstance(s["Action"], str) else s["Action"])}
     assert actions == {"s3:GetObject", "s3:PutObject", "s3:ListBucket", "sqs:ReceiveMessage", "sqs:DeleteMessage",
-                       "sqs:GetQueueAttributes", "sqs:ChangeMessageVisibility", "logs:CreateLogStream",
+                       "sqs:GetQueueAttributes", "sqs:ChangeMessageVisibility", "sqs:SendMessage", "logs:CreateLogStream",
                        "logs:PutLogEvents"}
     raw = next(s for s in statements if s["Sid"] == "ReadRawUploads")
     assert raw["Action"] == "s3:GetObject"  # the function never rewrites an upload
