@@ -218,6 +218,34 @@ def test_reprocess_after_an_energy_model_change(pipeline, ring_csv) -> None:
         pipeline.reprocess()
 
 
+def test_stale_runs_are_never_ranked_and_are_reprocessed_in_the_background(pipeline, make_ring_csv) -> None:
+    old = submit(pipeline, make_ring_csv("old.csv", seed=1, duration_s=330.0))
+    pipeline.process_pending(60)
+    real_compute = pipeline.deps.compute
+
+    def next_version(path, scenario, **kw):
+        import dataclasses  # noqa: PLC0415 - this test only
+
+        result = real_compute(path, scenario, **kw)
+        return dataclasses.replace(result, energy_version="pfm-v2", summary=result.summary | {"energy_version": "pfm-v2"})
+
+    pipeline.deps.compute = next_version
+    pipeline.deps.energy_version = pipeline.catalog.energy_version = "pfm-v2"
+    fresh = submit(pipeline, make_ring_csv("new.csv", seed=2, duration_s=330.0))
+    pipeline.process_pending(60)
+    board = pipeline.entries("ring-22-v1")
+    ranked = [rid for e in board["entries"] for rid in e["run_ids"]]
+    assert ranked == [fresh.run_id]
+    assert [r["run_id"] for r in board["awaiting"]] == [old.run_id]
+    # A starting consumer queues the stale run's re-processing; the queue's worker does it.
+    assert pipeline.queue_stale() == [old.run_id]
+    pipeline.process_pending(60)
+    board = pipeline.entries("ring-22-v1")
+    assert board["awaiting"] == []
+    assert sorted(rid for e in board["entries"] for rid in e["run_ids"]) == sorted([old.run_id, fresh.run_id])
+    assert pipeline.get_run(old.run_id).energy_version == "pfm-v2"
+
+
 def test_twenty_uploads_at_once_are_all_processed(pipeline, make_ring_csv) -> None:
     files = [make_ring_csv(f"run{k}.csv", seed=k, duration_s=330.0) for k in range(20)]
     records: list = []
