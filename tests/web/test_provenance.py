@@ -17,6 +17,7 @@ from conftest import serving
 from wavebench.core import provenance
 from wavebench.pipeline.records import RunMetadata
 from wavebench.pipeline.service import create_pipeline
+from wavebench.sim import sumo
 from wavebench.sim.run import simulate
 from wavebench.web.app import create_app
 from wavebench.web.auth import TokenStore
@@ -35,6 +36,8 @@ def files(tmp_path_factory):
         simulate(RING, "follower-stopper", 0.05, {"v_des": 5.0}, seed=seed, duration=DURATION,
                  out=d / f"fs-seed{seed}.parquet")
     simulate(RING, "follower-stopper", 0.05, {"v_des": 5.0}, seed=3, duration=DURATION, out=d / "fs-seed3.csv")
+    sumo.run(RING, controller="follower-stopper", penetration=0.05, params={"v_des": 5.0}, seed=4,
+             duration=DURATION, out=d / "sumo-seed4.parquet")
     # Edited after simulation: every speed 5 % higher, provenance kept.
     table = pq.read_table(d / "fs-seed2.parquet")
     speed = table.column("speed").to_numpy() * 1.05
@@ -97,6 +100,18 @@ def test_csv_provenance_line_is_read(site, files):
     assert r.status_code == 202, r.text
     run = _reproduction(pipe, r.json()["run_id"])
     assert run.status == "done" and run.metadata.seed == 3 and run.reproduction["state"] == "reproduced"
+
+
+def test_a_sumo_run_is_reproduced_by_the_sumo_backend(site, files):
+    client, pipe = site
+    r = _upload(client, files / "sumo-seed4.parquet")
+    assert r.status_code == 202, r.text
+    run = _reproduction(pipe, r.json()["run_id"])
+    assert run.status == "done", run.reasons
+    assert run.metadata.engine == "sumo" and run.metadata.engine_version == provenance.read(
+        files / "sumo-seed4.parquet")["engine_version"]
+    assert run.reproduction["state"] == "reproduced", run.reproduction
+    assert run.reproduction["tolerance"] == 1e-6
 
 
 def test_an_edited_trajectory_is_not_reproduced(site, files):
