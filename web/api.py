@@ -1,4 +1,4 @@
-"""The JSON API: uploads, runs, leaderboards, plot data and scenarios.
+"""The JSON API: uploads, runs, entries, leaderboards, plot data and scenarios.
 
 Reading is public; submitting needs a token and changing what others see (baselines,
 re-processing, deleting) an admin token (:mod:`wavebench.web.auth`). Every response has a model, so the
@@ -15,6 +15,7 @@ from fastapi.concurrency import run_in_threadpool
 
 from wavebench.core.errors import InvalidInput
 from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
+from wavebench.pipeline.provenance import read_record
 from wavebench.pipeline.service import Pipeline
 from wavebench.web import plots, views
 from wavebench.web.cache import RenderCache
@@ -26,6 +27,7 @@ from wavebench.web.schemas import (
     Accepted,
     Comparison,
     DistributionView,
+    EntryDetail,
     ErrorResponse,
     Leaderboard,
     RunBrief,
@@ -56,7 +58,10 @@ def create_router() -> APIRouter:
     @api.get("/leaderboard/{scenario_id}", tags=["leaderboard"], response_model=Leaderboard,
              responses={304: {"description": "unchanged since the ETag sent in If-None-Match"},
                         404: {"model": ErrorResponse, "description": "unknown scenario or distribution"}},
-             summary="The ranked runs of a scenario under a vehicle distribution")
+             summary="The ranked entries of a scenario under a vehicle distribution",
+             description=("Entries (the runs of one configuration over seeds) ranked by mean fleet mpg, each "
+                          "with 95 % intervals, its rank band and the reproduction of its runs; `awaiting` "
+                          "lists the runs awaiting re-processing, `rows` the ranked runs' KPI rows."))
     async def leaderboard(request: Request, pipeline: PipelineDep, cache: LeaderboardCacheDep, scenario_id: str,
                           distribution: str = Query(DEFAULT_DISTRIBUTION, description="vehicle distribution id")
                           ) -> Response:
@@ -75,6 +80,14 @@ def create_router() -> APIRouter:
 
         rendered = cache.peek(key, revision, render) or await run_in_threadpool(cache.get, key, revision, render)
         return cached_response(request, rendered)
+
+    @api.get("/entries/{entry_id}", tags=["leaderboard"], response_model=EntryDetail,
+             responses={404: {"model": ErrorResponse, "description": "no such entry or distribution"}},
+             summary="An entry's runs (seeds) and its intervals as ranked")
+    def get_entry(pipeline: PipelineDep, entry_id: str,
+                  distribution: str = Query(DEFAULT_DISTRIBUTION, description="vehicle distribution id")
+                  ) -> EntryDetail:
+        return views.entry(pipeline, entry_id, distribution)
 
     @api.get("/scenarios", tags=["scenarios"], response_model=list[ScenarioView],
              summary="Standard scenarios, each with its baseline and number of runs")
@@ -103,7 +116,9 @@ def create_router() -> APIRouter:
                      principal: Submitter) -> Accepted:
         upload = await receive(request, pipeline, settings.max_upload_bytes)
         try:
-            metadata = metadata_from_fields(upload.fields, upload.filename, principal)
+            upload.spool.flush()
+            found = await run_in_threadpool(read_record, upload.spool.path, upload.filename or "the upload")
+            metadata = metadata_from_fields(upload.fields, upload.filename, principal, found)
             record = await run_in_threadpool(pipeline.submit_spool, upload.spool, metadata)
         finally:
             upload.close()

@@ -56,6 +56,13 @@ def create_router() -> APIRouter:
         rendered = pages.get(_page_key(scenario_id, distribution), None, render)
         return cached_response(request, rendered, media_type="text/html; charset=utf-8")
 
+    @router.get("/entries/{entry_id}", response_class=HTMLResponse)
+    def entry(request: Request, templates: TemplatesDep, pipeline: PipelineDep, entry_id: str,
+              distribution: str = Query(DEFAULT_DISTRIBUTION)) -> HTMLResponse:
+        detail = views.entry(pipeline, entry_id, distribution)  # 404 page for an unknown entry
+        return _page(request, templates, "entry.html",
+                     f"{API_PREFIX}/entries/{entry_id}?distribution={distribution}", entry=detail)
+
     @router.get("/runs/{run_id}", response_class=HTMLResponse)
     def run(request: Request, templates: TemplatesDep, pipeline: PipelineDep, run_id: str) -> HTMLResponse:
         pipeline.get_run(run_id)  # 404 page for an unknown run

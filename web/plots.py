@@ -7,6 +7,8 @@ what keeps an I-210 run page light. One endpoint per plot, so a page loads only 
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 import pyarrow as pa
 from fastapi import APIRouter, Query
@@ -33,11 +35,13 @@ class TimeSpace(BaseModel):
 
 
 class Histogram(BaseModel):
-    """One histogram: bin starts, widths and counts."""
+    """One histogram: bin starts, widths and counts of what it counts."""
 
     name: str
     label: str
     unit: str
+    counts: Literal["vehicles", "samples"] = Field(
+        description="what a bar counts: vehicles (one value per vehicle) or samples (one per vehicle and time step)")
     x: list[float] = Field(description="bin start")
     width: float = Field(description="bin width, in the unit")
     count: list[int]
@@ -125,7 +129,9 @@ def time_space(run_id: str, table: pa.Table, lane: int) -> TimeSpace:
                      speed=[_round(row) for row in grid], speed_max=round(top, 2))
 
 
-#: Histogram tables: (table, label, unit, bin-start column, count column).
+#: Histogram tables: (table, label, unit, bin-start column, count column). The count column is
+#: named for what the SQL counts: ``hist_mpg`` one mpg per counted vehicle, the others one value
+#: per measured sample (vehicle and time step).
 HISTOGRAMS: tuple[tuple[str, str, str, str, str], ...] = (
     ("hist_mpg", "fuel economy", "mpg", "bin_lo_mpg", "vehicles"),
     ("hist_speed", "speed", "m/s", "bin_lo_m_per_s", "samples"),
@@ -143,7 +149,7 @@ def histogram(name: str, label: str, unit: str, table: pa.Table, lo: str, count:
     starts = _column(table, lo).astype(float)
     hi_name = lo.replace("_lo_", "_hi_")
     width = float(np.median(_column(table, hi_name) - starts)) if table.num_rows and hi_name in table.column_names else 0.0
-    return Histogram(name=name, label=label, unit=unit, x=_round(starts), width=round(width, 6),
+    return Histogram(name=name, label=label, unit=unit, counts=count, x=_round(starts), width=round(width, 6),
                      count=[int(c) for c in _column(table, count)],
                      share_pct=[v or 0.0 for v in _round(_column(table, "share_pct"))])
 

@@ -1,7 +1,9 @@
 """From pipeline records to the API's response models: one function per page and its JSON twin.
 
 A page and its ``/api`` twin call the same function here, so what a browser shows and what an
-API user downloads cannot drift apart.
+API user downloads cannot drift apart. Ranking, intervals and flags come from the pipeline
+(:meth:`wavebench.pipeline.service.Pipeline.entries`); here they are only shaped, and each entry
+gets the count of its runs by reproduction state.
 """
 
 from __future__ import annotations
@@ -12,22 +14,45 @@ from typing import Any
 from wavebench.core.errors import NotFound
 from wavebench.core.scenarios import SCENARIOS, get_scenario
 from wavebench.energy.distributions import DEFAULT_DISTRIBUTION, DISTRIBUTIONS
-from wavebench.pipeline.kpi_columns import SHOWN_COLUMNS
+from wavebench.pipeline.kpi_columns import COLUMNS
 from wavebench.pipeline.leaderboard import DROP_THRESHOLD_PCT
 from wavebench.pipeline.records import RunRecord
 from wavebench.pipeline.service import Pipeline
 from wavebench.web.schemas import (
+    FLAG_COLUMNS,
+    INTERVAL_COLUMNS,
+    AwaitingRun,
     ColumnView,
     Comparison,
     DistributionView,
+    EntryDetail,
+    EntryRun,
+    EntryView,
     Kpi,
     Leaderboard,
-    LeaderboardRow,
     ProblemModel,
+    ReproductionSummary,
+    ReproductionView,
     RunBrief,
+    RunKpiRow,
     RunView,
     ScenarioView,
 )
+
+#: The columns an entry shows (intervals and the flags that mark them), as the JSON describes them.
+ENTRY_COLUMNS: tuple[ColumnView, ...] = tuple(
+    ColumnView(**c.describe()) for c in COLUMNS if c.name in {*INTERVAL_COLUMNS, *FLAG_COLUMNS})
+
+#: The KPI columns of one run the entry page lists per seed: every computed column a leaderboard shows.
+RUN_COLUMNS: tuple[ColumnView, ...] = tuple(
+    ColumnView(**c.describe()) for c in COLUMNS if c.source == "run_summary" and c.leaderboard in ("rank", "show"))
+
+#: Reproduction state -> field of :class:`ReproductionSummary`; a run without a check counts as not checked.
+_REPRODUCTION_FIELDS = {"reproduced": "reproduced", "not reproduced": "not_reproduced",
+                        "not checked": "not_checked", "pending": "pending", None: "not_checked"}
+
+#: What the run and entry pages say of a run without a recorded check.
+NO_CHECK = "not checked: no re-simulation recorded"
 
 #: Unit suffixes of KPI names (the SQL's naming convention), longest first.
 _UNIT_SUFFIXES: tuple[tuple[str, str], ...] = (
@@ -105,9 +130,9 @@ def brief(record: RunRecord) -> RunBrief:
     m = record.metadata
     mpg_by_distribution = (record.summary or {}).get("fuel_economy_mpg") or {}
     mpg = _finite(mpg_by_distribution.get(DEFAULT_DISTRIBUTION)) if isinstance(mpg_by_distribution, dict) else None
-    return RunBrief(run_id=record.run_id, scenario_id=m.scenario_id, controller=m.controller, params=m.params,
-                    penetration=m.penetration, submitter=m.submitter, status=record.status,
-                    stale=record.stale, is_baseline=record.is_baseline, fuel_economy_mpg=mpg,
+    return RunBrief(run_id=record.run_id, entry_id=m.entry_id, seed=m.seed, scenario_id=m.scenario_id,
+                    controller=m.controller, params=m.params, penetration=m.penetration, submitter=m.submitter,
+                    status=record.status, stale=record.stale, is_baseline=record.is_baseline, fuel_economy_mpg=mpg,
                     submitted_at=m.submitted_at)
 
 
@@ -118,13 +143,15 @@ def run(pipeline: Pipeline, run_id: str) -> RunView:
     baseline = pipeline.baseline(record.metadata.scenario_id)
     tables = pipeline.table_names(run_id) if record.status == "done" else []
     return RunView(
-        run_id=record.run_id, status=record.status,
+        run_id=record.run_id, entry_id=record.metadata.entry_id, status=record.status,
         reasons=[ProblemModel(**{k: r.get(k) for k in ("message", "file", "row", "column")})
                  for r in record.reasons],
         metadata=record.metadata, kpis=kpis(record.summary), summary=record.summary,
         energy_version=record.energy_version, query_version=record.query_version, stale=record.stale,
         is_baseline=record.is_baseline, created_at=record.created_at, updated_at=record.updated_at,
         baseline_run_id=baseline.run_id if baseline else None,
+        measured_penetration=_finite((record.summary or {}).get("measured_penetration")),
+        reproduction=reproduction(record.reproduction),
         lanes=list(range(scenario.lanes)) if scenario else [0], tables=tables,
     )
 
@@ -154,18 +181,87 @@ def revision(pipeline: Pipeline) -> tuple[int, int]:
     return pipeline.revision()
 
 
-def leaderboard(pipeline: Pipeline, scenario_id: str, distribution_id: str) -> Leaderboard:
-    """The pipeline's ranked rows as the API answers them; raises NotFound."""
-    scenario = get_scenario(scenario_id)
+def reproduction(raw: dict[str, Any] | None) -> ReproductionView | None:
+    """A stored re-simulation outcome as the API shows it (None before one)."""
+    return ReproductionView.model_validate(raw) if raw else None
+
+
+def reproduction_message(raw: dict[str, Any] | None) -> str:
+    """The outcome's message, or :data:`NO_CHECK`."""
+    return str(raw.get("message") or raw.get("state")) if raw else NO_CHECK
+
+
+def reproduction_summary(outcomes: list[dict[str, Any] | None]) -> ReproductionSummary:
+    """How many of the outcomes are in each reproduction state."""
+    counts = dict.fromkeys(ReproductionSummary.model_fields, 0)
+    for raw in outcomes:
+        counts[_REPRODUCTION_FIELDS.get((raw or {}).get("state"), "not_checked")] += 1
+    return ReproductionSummary(**counts)
+
+
+def _distributions(distribution_id: str) -> list[DistributionView]:
+    """The known distributions; raises NotFound when ``distribution_id`` is not one of them."""
     known = distributions()
     if distribution_id not in {d.id for d in known}:
         raise NotFound(f"unknown distribution {distribution_id!r}; known: {', '.join(d.id for d in known)}")
-    rows = [LeaderboardRow(**r) for r in pipeline.leaderboard(scenario_id, distribution_id)]
-    base_id = next((r.baseline_run_id for r in rows if r.baseline_run_id), None)
+    return known
+
+
+def leaderboard(pipeline: Pipeline, scenario_id: str, distribution_id: str) -> Leaderboard:
+    """The pipeline's ranked entries as the API answers them; raises NotFound.
+
+    Each entry carries the reproduction summary of its runs, read from the catalog's KPI rows of
+    the scenario; ``rows`` are those rows for the ranked runs, in the entries' order.
+    """
+    scenario = get_scenario(scenario_id)
+    known = _distributions(distribution_id)
+    ranked = pipeline.entries(scenario_id, distribution_id)
+    stored = {r["run_id"]: r for r in pipeline.catalog.kpi_rows(scenario_id, distribution_id)}
+    entries, rows = [], []
+    for entry in ranked["entries"]:
+        mine = [stored[rid] for rid in entry["run_ids"] if rid in stored]
+        entries.append(EntryView(**entry, reproduction=reproduction_summary([r.get("reproduction") for r in mine])))
+        rows.extend(RunKpiRow(**r) for r in mine)
+    base = next((r for r in rows if r.is_baseline), None)
+    awaiting = [AwaitingRun(**{k: r.get(k) for k in AwaitingRun.model_fields if k != "note"})
+                for r in ranked["awaiting"]]
     return Leaderboard(scenario_id=scenario_id, scenario_title=scenario.title, distribution_id=distribution_id,
-                       distributions=known, drop_threshold_pct=DROP_THRESHOLD_PCT,
-                       columns=[ColumnView(**c.describe()) for c in SHOWN_COLUMNS],
-                       baseline=next((r for r in rows if r.run_id == base_id), None), rows=rows)
+                       distributions=known, drop_threshold_pct=DROP_THRESHOLD_PCT, columns=list(ENTRY_COLUMNS),
+                       baseline_entry_id=ranked["baseline_entry_id"], entries=entries, awaiting=awaiting,
+                       baseline=base, rows=rows)
+
+
+def _per_distribution(summary: dict[str, Any] | None, name: str, distribution_id: str) -> float | None:
+    value = (summary or {}).get(name)
+    return _finite(value.get(distribution_id) if isinstance(value, dict) else value)
+
+
+def entry(pipeline: Pipeline, entry_id: str, distribution_id: str = DEFAULT_DISTRIBUTION) -> EntryDetail:
+    """An entry's runs (any status) and its intervals as ranked (the entry page and its twin); raises NotFound."""
+    known = _distributions(distribution_id)
+    found = pipeline.entry(entry_id, distribution_id)
+    records: list[RunRecord] = found["runs"]
+    by_id = {r.run_id: r for r in records}
+    ranked = found["ranked"]
+    ranked_view = None
+    if ranked is not None:
+        outcomes = [by_id[rid].reproduction for rid in ranked["run_ids"] if rid in by_id]
+        ranked_view = EntryView(**ranked, reproduction=reproduction_summary(outcomes))
+    first = records[0].metadata
+    runs = [EntryRun(run_id=r.run_id, seed=r.metadata.seed, status=r.status, stale=r.stale, is_baseline=r.is_baseline,
+                     fuel_economy_mpg=_per_distribution(r.summary, "fuel_economy_mpg", distribution_id),
+                     measured_penetration=_per_distribution(r.summary, "measured_penetration", distribution_id),
+                     reproduction=reproduction(r.reproduction), reproduction_message=reproduction_message(r.reproduction),
+                     kpis={c.name: _per_distribution(r.summary, c.name, distribution_id) for c in RUN_COLUMNS},
+                     submitted_at=r.metadata.submitted_at)
+            for r in sorted(records, key=lambda r: (r.metadata.seed is None, r.metadata.seed or 0, r.run_id))]
+    return EntryDetail(
+        entry_id=entry_id, scenario_id=found["scenario_id"], scenario_title=get_scenario(found["scenario_id"]).title,
+        distribution_id=distribution_id, distributions=known, drop_threshold_pct=DROP_THRESHOLD_PCT,
+        columns=list(ENTRY_COLUMNS), controller=first.controller, params=first.params, penetration=first.penetration,
+        engine=first.engine, baseline_entry_id=found["baseline_entry_id"], n_entries=found["n_entries"],
+        ranked=ranked_view, reproduction=reproduction_summary([r.reproduction for r in records]),
+        run_columns=list(RUN_COLUMNS), runs=runs)
 
 
 def comparison(pipeline: Pipeline, run_ids: list[str], distribution_id: str = DEFAULT_DISTRIBUTION) -> Comparison:

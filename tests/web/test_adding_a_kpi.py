@@ -2,8 +2,12 @@
 
 On a temporary copy of the source tree, the test adds a column to ``sql/kpi/run_summary.sql`` and
 an entry to ``pipeline/kpi_columns.py``, nothing else; serves that copy with real uvicorn in its
-own process, uploads a run over HTTP, and finds the new column in the leaderboard JSON and, drawn
-by the page's JavaScript, in the table headless Chromium shows.
+own process, uploads a run over HTTP, and finds the new column in the leaderboard JSON's run rows,
+in the entry JSON's runs and, drawn by the entry page's JavaScript, in the runs table headless
+Chromium shows (reached from the leaderboard page's entry link).
+
+The leaderboard's entry columns are the figures :mod:`wavebench.pipeline.entries` summarises with
+intervals (its ``MEANS``), so a new KPI reaches the entry rows only once it is one of those.
 """
 
 from __future__ import annotations
@@ -138,13 +142,19 @@ def test_the_checkout_has_no_such_kpi() -> None:
 
 
 def test_the_new_kpi_is_in_the_leaderboard_json(board) -> None:
-    column = next(c for c in board["columns"] if c["name"] == NEW)
-    assert column["header"] == "Top speed [m/s]" and column["role"] == "show"
     row = board["rows"][0]
     assert 0 < row[NEW] <= 30.0  # [m/s] a measured speed, under the road's 30 m/s limit
 
 
-def test_the_new_kpi_is_a_column_of_the_page(served, board) -> None:
+def test_the_new_kpi_is_in_the_entry_json(served, board) -> None:
+    url, _ = served
+    entry = httpx.get(f"{url}{API_PREFIX}/entries/{board['entries'][0]['entry_id']}", timeout=60).json()
+    column = next(c for c in entry["run_columns"] if c["name"] == NEW)
+    assert column["header"] == "Top speed [m/s]" and column["role"] == "show"
+    assert entry["runs"][0]["kpis"][NEW] == pytest.approx(board["rows"][0][NEW])
+
+
+def test_the_new_kpi_is_a_column_of_the_entry_page(served, board) -> None:
     url, _ = served
     with sync_playwright() as pw:
         chromium = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
@@ -152,10 +162,12 @@ def test_the_new_kpi_is_a_column_of_the_page(served, board) -> None:
             page = chromium.new_page()
             page.goto(f"{url}/leaderboard/{SCENARIO}")
             page.wait_for_selector("#leaderboard[data-loaded='1']", timeout=30_000)
-            headers = page.locator("#leaderboard thead th").all_inner_texts()
+            page.locator("#leaderboard a.entry-link").first.click()
+            page.wait_for_selector("#entry[data-loaded='1']", timeout=30_000)
+            headers = page.locator("#entry-runs thead th").all_inner_texts()
             assert "Top speed [m/s]" in headers
             index = headers.index("Top speed [m/s]")
-            cell = page.locator("#leaderboard tbody tr").first.locator("td").nth(index).inner_text()
+            cell = page.locator("#entry-runs tbody tr").first.locator("td").nth(index).inner_text()
             assert float(cell) == pytest.approx(board["rows"][0][NEW], abs=0.01)
         finally:
             chromium.close()

@@ -1,22 +1,112 @@
-"""The JSON API through the real app on uvicorn: reads, uploads, errors and plot data."""
+"""The JSON API through the real app on uvicorn: reads, uploads, entries, errors and plot data.
+
+The entry tests rank hand-built runs with known KPI values (:func:`record_run`, the run-state path
+the handler takes when it finishes a run) on ``ring-22-v1``, a scenario no other test of the
+session's server uses, so their ranks and intervals are known exactly.
+"""
 
 from __future__ import annotations
 
 import gzip
 import inspect
 import io
+import math
 import tempfile
 from pathlib import Path
 
 import pyarrow.csv as pacsv
+import pytest
 import starlette.formparsers
 from conftest import MAX_UPLOAD, SCENARIO
 from fastapi.routing import APIRoute
+from scipy import stats as scipy_stats
 
 from wavebench.core.trajectory import REQUIRED
+from wavebench.energy.distributions import DISTRIBUTIONS
+from wavebench.pipeline.records import RunMetadata, new_run_id
 from wavebench.pipeline.spool import Spool
 from wavebench.sim.trajectory import read_table
 from wavebench.web.paths import API_PREFIX
+
+ENTRIES_SCENARIO = "ring-22-v1"
+#: The other distributions' fleet mpg, as a share of the fleet mix's (so the selector changes figures).
+_OTHER_DISTRIBUTIONS = 0.8
+
+
+def record_run(pipeline, scenario_id: str, controller: str, seed: int | None, mpg: float, *,
+               params: dict | None = None, penetration: float = 0.0, measured: float | None = None,
+               throughput: float = 2000.0, speed: float = 10.0, baseline: bool = False,
+               reproduction: dict | None = None, energy_version: str | None = None) -> str:
+    """Record a done run with known KPIs (fleet mpg [mpg] under fleet-mix-v1, throughput [veh/h],
+    speed [m/s]) as the handler does when it finishes one, without a trajectory; returns its id."""
+    meta = RunMetadata(scenario_id=scenario_id, controller=controller, params=params or {},
+                       penetration=penetration, engine="numpy", seed=seed, submitter="lab-fixed",
+                       is_baseline=baseline)
+    meta_json = meta.model_dump(mode="json")
+    run_id = new_run_id()
+    measured = penetration if measured is None else measured
+    versions = {"energy_version": energy_version or pipeline.catalog.energy_version,
+                "query_version": pipeline.catalog.query_version}
+    mpgs = {d: mpg if d == "fleet-mix-v1" else mpg * _OTHER_DISTRIBUTIONS for d in DISTRIBUTIONS}
+    rows = [{"run_id": run_id, "scenario_id": scenario_id, "distribution_id": d, "entry_id": meta.entry_id,
+             "controller": controller, "seed": seed, "engine": "numpy", "submitter": meta.submitter,
+             "penetration": penetration, "measured_penetration": measured, "fuel_economy_mpg": v,
+             "throughput_veh_per_hour": throughput, "avg_speed_m_per_s": speed, "lane_changes_per_100_veh": 0.0,
+             "safety_rate_pct": 100.0, "submitted_at": meta_json["submitted_at"], **versions}
+            for d, v in mpgs.items()]
+    summary = {"fuel_economy_mpg": mpgs, "measured_penetration": measured, "throughput_veh_per_hour": throughput,
+               "avg_speed_m_per_s": speed}
+    states = pipeline.deps.states
+    doc = states.claim(None, run_id, scenario_id, meta_json)
+    states.done(doc, meta_json, summary=summary, kpi_rows=rows, tables=[], reproduction=reproduction, **versions)
+    if baseline:
+        states.mark_baseline(scenario_id, run_id)
+    return run_id
+
+
+def _outcome(state: str, message: str | None = None) -> dict:
+    return {"state": state, "message": message or state, "checked_at": "2026-12-12T00:30:00+00:00"}
+
+
+def _t_half_width(values: list[float]) -> float:
+    n = len(values)
+    mean = sum(values) / n
+    sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
+    return float(scipy_stats.t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
+
+
+#: The hand-built entries: fleet mpg per seed (1, 2, 3).
+BASE_MPG = [20.0, 20.2, 19.8]
+SMOOTH_MPG = [22.0, 22.4, 21.6]
+NOT_REPRODUCED = "not reproduced (fleet mpg 21.60 submitted, 21.03 re-simulated)"
+
+
+@pytest.fixture(scope="module")
+def fixed(server, pipeline) -> dict[str, list[str]]:
+    """Entries with known figures on ENTRIES_SCENARIO: ``base`` (3 seeds), ``smooth`` (3 seeds, 10 %
+    better, 15 % slower), ``single`` (one seed, 20.4 mpg: tied with the baseline), ``stale`` (one run
+    computed with an older energy model)."""
+    def run(controller, seed, mpg, **kw):
+        return record_run(pipeline, ENTRIES_SCENARIO, controller, seed, mpg, **kw)
+
+    base = [run("idm", s, m, baseline=(s == 1)) for s, m in zip((1, 2, 3), BASE_MPG, strict=True)]
+    smooth_outcomes = [_outcome("reproduced"), _outcome("reproduced"), _outcome("not reproduced", NOT_REPRODUCED)]
+    smooth = [run("follower-stopper", s, m, params={"v_des": 5.0}, penetration=0.05, measured=1 / 22, speed=8.5,
+                  reproduction=o)
+              for s, m, o in zip((1, 2, 3), SMOOTH_MPG, smooth_outcomes, strict=True)]
+    single = [run("pi_saturation", 1, 20.4, penetration=0.05, reproduction=_outcome("pending", "queued"))]
+    stale = [run("idm_relaxation", 1, 25.0, energy_version="energy-v0-old")]
+    return {"base": base, "smooth": smooth, "single": single, "stale": stale}
+
+
+def _board(client, scenario: str = ENTRIES_SCENARIO, **params) -> dict:
+    response = client.get(f"{API_PREFIX}/leaderboard/{scenario}", params=params)
+    assert response.status_code == 200, response.text
+    return response.json()
+
+
+def _by_run(board: dict) -> dict[str, dict]:
+    return {rid: e for e in board["entries"] for rid in e["run_ids"]}
 
 
 def _error(response, status: int, code: str) -> dict:
@@ -37,7 +127,7 @@ def test_healthz_and_openapi_document_every_endpoint(client):
     assert client.get("/healthz").json() == {"status": "ok"}
     schema = client.get("/openapi.json").json()
     paths = schema["paths"]
-    for path in ("/runs", "/runs/{run_id}", "/leaderboard/{scenario_id}", "/scenarios",
+    for path in ("/runs", "/runs/{run_id}", "/leaderboard/{scenario_id}", "/entries/{entry_id}", "/scenarios",
                  "/runs/{run_id}/plots/timespace", "/runs/{run_id}/plots/histograms",
                  "/runs/{run_id}/plots/telemetry", "/runs/{run_id}/plots/flow",
                  "/runs/{run_id}/plots/regions", "/runs/{run_id}/baseline", "/compare"):
@@ -108,41 +198,134 @@ def test_scenarios_list_baseline_and_counts(client, server):
     assert highway["lanes"] == 1 and highway["domain"] == [500.0, 2300.0]
 
 
-def test_leaderboard_ranks_by_fleet_mpg_against_the_baseline(client, server):
+def test_leaderboard_ranks_entries_by_fleet_mpg_against_the_baseline(client, server):
     response = client.get(f"{API_PREFIX}/leaderboard/{SCENARIO}", params={"distribution": "fleet-mix-v1"})
     assert response.headers["content-encoding"] == "gzip"  # httpx asks for it; the body is cached compressed
     board = response.json()
-    rows = {r["run_id"]: r for r in board["rows"]}
     s = server.seeded
-    assert {s.baseline, s.smooth, s.rough} <= set(rows)
-    mpgs = [r["fuel_economy_mpg"] for r in board["rows"]]
+    entries = _by_run(board)
+    assert {s.baseline, s.smooth, s.rough} <= set(entries)
+    mpgs = [e["fuel_economy_mpg"]["value"] for e in board["entries"]]
     assert mpgs == sorted(mpgs, reverse=True)
-    assert [r["rank"] for r in board["rows"]][:3] == [1, 2, 3]
-    assert board["baseline"]["run_id"] == s.baseline
-    base = rows[s.baseline]
-    assert base["fuel_saved_pct"] == 0.0 and base["is_baseline"]
-    smooth = rows[s.smooth]
-    assert smooth["params"] == {"v_des": 5.0} and smooth["submitter"] == "lab-b"
-    assert abs(smooth["fuel_saved_pct"] - 100 * (1 - base["fuel_economy_mpg"] / smooth["fuel_economy_mpg"])) < 1e-6
-    rough = rows[s.rough]  # 9 m/s against the baseline's 12 m/s: a 25 % speed drop, flagged black
-    assert rough["speed_change_pct"] < -10 and rough["speed_drop"]
+    assert [e["rank"] for e in board["entries"]] == list(range(1, len(board["entries"]) + 1))
+    base = entries[s.baseline]
+    assert board["baseline_entry_id"] == base["entry_id"] and base["is_baseline"]
+    assert board["baseline"]["run_id"] == s.baseline  # the baseline run's KPI row
+    assert base["fuel_saved_pct"]["value"] == 0.0 and base["mpg_change_pct"]["value"] == 0.0
+    smooth = entries[s.smooth]
+    assert smooth["params"] == {"v_des": 5.0} and smooth["submitters"] == ["lab-b"] and smooth["n"] == 1
+    assert smooth["fuel_economy_mpg"]["low"] is None and smooth["fuel_economy_mpg"]["method"] == "none"  # one seed
+    base_mpg, mpg = base["fuel_economy_mpg"]["value"], smooth["fuel_economy_mpg"]["value"]
+    assert smooth["fuel_saved_pct"]["value"] == pytest.approx(100 * (1 - base_mpg / mpg))
+    assert smooth["mpg_change_pct"]["value"] == pytest.approx(100 * (mpg / base_mpg - 1))
+    rough = entries[s.rough]  # 9 m/s against the baseline's 12 m/s: a 25 % speed drop, flagged
+    assert rough["speed_change_pct"]["value"] < -10 and rough["speed_drop"] and not rough["speed_drop_uncertain"]
     assert not smooth["speed_drop"]
+    assert {c["name"] for c in board["columns"]} >= {"fuel_economy_mpg", "mpg_change_pct", "fuel_saved_pct",
+                                                      "throughput_change_pct", "speed_change_pct", "inflow_drop"}
+    assert board["drop_threshold_pct"] == 10.0 and board["level"] == 0.95
+    assert {r["run_id"] for r in board["rows"]} == set(entries)
 
 
-def test_leaderboard_distribution_selector_and_unknowns(client):
-    other = client.get(f"{API_PREFIX}/leaderboard/{SCENARIO}", params={"distribution": "all-rav4-2019"}).json()
-    fleet = client.get(f"{API_PREFIX}/leaderboard/{SCENARIO}").json()
-    assert other["distribution_id"] == "all-rav4-2019" and fleet["distribution_id"] == "fleet-mix-v1"
-    assert {d["id"] for d in fleet["distributions"]} >= {"fleet-mix-v1", "all-rav4-2019"}
-    assert other["rows"][0]["fuel_economy_mpg"] != fleet["rows"][0]["fuel_economy_mpg"]
-    _error(client.get(f"{API_PREFIX}/leaderboard/{SCENARIO}", params={"distribution": "nope"}), 404, "not_found")
-    _error(client.get(f"{API_PREFIX}/leaderboard/no-such-scenario"), 404, "not_found")
+def test_entries_have_intervals_bands_reproduction_and_awaiting_runs(client, fixed):
+    board = _board(client)
+    entries = _by_run(board)
+    smooth, single, base = (entries[fixed[k][0]] for k in ("smooth", "single", "base"))
+    assert [e["entry_id"] for e in board["entries"]] == [smooth["entry_id"], single["entry_id"], base["entry_id"]]
+    assert (smooth["band_label"], single["band_label"], base["band_label"]) == ("1", "2\u20133", "2\u20133")
+    assert single["band"] == base["band"] == [2, 3] and smooth["band"] == [1, 1]
+    assert board["baseline_entry_id"] == base["entry_id"] and base["is_baseline"] and not smooth["is_baseline"]
+
+    mpg = smooth["fuel_economy_mpg"]
+    h = _t_half_width(SMOOTH_MPG)
+    assert (mpg["value"], mpg["n"], mpg["method"]) == (pytest.approx(22.0), 3, "t")
+    assert (mpg["low"], mpg["high"]) == (pytest.approx(22.0 - h), pytest.approx(22.0 + h))
+    change = smooth["mpg_change_pct"]  # paired by seed: differences 2.0, 2.2, 1.8 mpg on a 20 mpg baseline
+    hd = _t_half_width([2.0, 2.2, 1.8])
+    assert change["method"] == "paired" and change["value"] == pytest.approx(10.0)
+    assert (change["low"], change["high"]) == (pytest.approx(100 * (2 - hd) / 20), pytest.approx(100 * (2 + hd) / 20))
+    saved = smooth["fuel_saved_pct"]
+    assert saved["value"] == pytest.approx(100 * (1 - 1 / 1.1))
+    assert saved["low"] == pytest.approx(100 * (1 - 1 / (1 + change["low"] / 100)))
+    assert smooth["speed_change_pct"]["value"] == pytest.approx(-15.0)
+    assert smooth["speed_drop"] is True and smooth["speed_drop_uncertain"] is False and smooth["inflow_drop"] is False
+    assert smooth["measured_penetration"]["value"] == pytest.approx(1 / 22) and smooth["penetration"] == 0.05
+    assert smooth["seeds"] == [1, 2, 3] and smooth["run_ids"] == fixed["smooth"]
+    assert smooth["reproduction"] == {"reproduced": 2, "not_reproduced": 1, "not_checked": 0, "pending": 0}
+    assert base["reproduction"] == {"reproduced": 0, "not_reproduced": 0, "not_checked": 3, "pending": 0}
+
+    assert single["n"] == 1 and single["fuel_economy_mpg"]["low"] is None  # one seed: no interval of its own
+    assert single["mpg_change_pct"]["method"] == "welch" and single["mpg_change_pct"]["low"] is not None
+    assert single["reproduction"]["pending"] == 1
+
+    stale = fixed["stale"][0]
+    assert stale not in entries and stale not in {r["run_id"] for r in board["rows"]}
+    [awaiting] = board["awaiting"]
+    assert awaiting["run_id"] == stale and awaiting["note"] == "awaiting re-processing"
+    assert awaiting["controller"] == "idm_relaxation" and awaiting["seed"] == 1
+    assert awaiting["energy_version"] == "energy-v0-old"
+
+    other = _board(client, distribution="all-rav4-2019")
+    assert other["entries"][0]["fuel_economy_mpg"]["value"] == pytest.approx(22.0 * _OTHER_DISTRIBUTIONS)
+
+
+def test_entry_json_lists_its_runs_with_reproduction(client, fixed):
+    board = _board(client)
+    smooth = _by_run(board)[fixed["smooth"][0]]
+    response = client.get(f"{API_PREFIX}/entries/{smooth['entry_id']}")
+    assert response.status_code == 200, response.text
+    entry = response.json()
+    assert entry["entry_id"] == smooth["entry_id"] and entry["scenario_id"] == ENTRIES_SCENARIO
+    assert entry["controller"] == "follower-stopper" and entry["params"] == {"v_des": 5.0}
+    assert entry["n_entries"] == 3 and entry["baseline_entry_id"] == board["baseline_entry_id"]
+    assert entry["ranked"] == smooth  # the same entry the leaderboard shows
+    assert [r["run_id"] for r in entry["runs"]] == fixed["smooth"] and [r["seed"] for r in entry["runs"]] == [1, 2, 3]
+    assert [r["fuel_economy_mpg"] for r in entry["runs"]] == SMOOTH_MPG
+    assert all(r["status"] == "done" and r["measured_penetration"] == pytest.approx(1 / 22) for r in entry["runs"])
+    assert [r["reproduction_message"] for r in entry["runs"]] == ["reproduced", "reproduced", NOT_REPRODUCED]
+    assert entry["runs"][2]["reproduction"]["state"] == "not reproduced"
+    assert entry["reproduction"] == smooth["reproduction"]
+    assert {c["name"] for c in entry["columns"]} == {c["name"] for c in board["columns"]}
+
+    rav4 = client.get(f"{API_PREFIX}/entries/{smooth['entry_id']}", params={"distribution": "all-rav4-2019"}).json()
+    assert rav4["runs"][0]["fuel_economy_mpg"] == pytest.approx(SMOOTH_MPG[0] * _OTHER_DISTRIBUTIONS)
+
+    stale = client.get(f"{API_PREFIX}/entries/{_stale_entry(client, fixed)}").json()
+    assert stale["ranked"] is None and stale["runs"][0]["stale"]
+    assert stale["runs"][0]["reproduction_message"].startswith("not checked")
+    _error(client.get(f"{API_PREFIX}/entries/e000000000000"), 404, "not_found")
+    _error(client.get(f"{API_PREFIX}/entries/{smooth['entry_id']}", params={"distribution": "nope"}), 404, "not_found")
+
+
+def _stale_entry(client, fixed) -> str:
+    return client.get(f"{API_PREFIX}/runs/{fixed['stale'][0]}").json()["entry_id"]
+
+
+def test_run_json_names_its_entry_reproduction_and_measured_penetration(client, fixed):
+    smooth = _by_run(_board(client))[fixed["smooth"][0]]
+    run = client.get(f"{API_PREFIX}/runs/{fixed['smooth'][2]}").json()
+    assert run["entry_id"] == smooth["entry_id"]
+    assert run["reproduction"]["state"] == "not reproduced" and run["reproduction"]["message"] == NOT_REPRODUCED
+    assert run["metadata"]["penetration"] == 0.05 and run["measured_penetration"] == pytest.approx(1 / 22)
+    briefs = {b["run_id"]: b for b in client.get(f"{API_PREFIX}/runs", params={"scenario": ENTRIES_SCENARIO}).json()}
+    assert briefs[fixed["smooth"][2]]["entry_id"] == smooth["entry_id"] and briefs[fixed["smooth"][2]]["seed"] == 3
+
+
+def test_entry_page_renders_with_its_json_twin(client, fixed):
+    run = client.get(f"{API_PREFIX}/runs/{fixed['smooth'][0]}").json()
+    page = client.get(f"/entries/{run['entry_id']}")
+    assert page.status_code == 200 and "follower-stopper" in page.text
+    assert f'href="{API_PREFIX}/entries/{run["entry_id"]}?distribution=fleet-mix-v1"' in page.text
+    missing = client.get("/entries/e000000000000", headers={"Accept": "text/html"})
+    assert missing.status_code == 404 and "text/html" in missing.headers["content-type"]
 
 
 def test_run_shows_status_metadata_and_kpis(client, server):
     run = client.get(f"{API_PREFIX}/runs/{server.seeded.smooth}").json()
     assert run["status"] == "done" and run["metadata"]["controller"] == "follower-stopper"
     assert run["baseline_run_id"] == server.seeded.baseline
+    assert run["entry_id"] == client.get(f"{API_PREFIX}/runs/{server.seeded.smooth}").json()["metadata"]["entry_id"]
+    assert "reproduction" in run and "measured_penetration" in run
     names = {k["name"]: k for k in run["kpis"]}
     assert names["fuel_economy_mpg.fleet-mix-v1"]["unit"] == "mpg"
     assert names["fuel_economy_mpg.fleet-mix-v1"]["value"] == run["summary"]["fuel_economy_mpg"]["fleet-mix-v1"]
@@ -160,6 +343,12 @@ def test_plot_data_endpoints(client, server):
     hist = client.get(f"{API_PREFIX}/runs/{rid}/plots/histograms").json()
     mpg = next(h for h in hist["histograms"] if h["name"] == "hist_mpg")
     assert mpg["width"] == 2.0 and abs(sum(mpg["share_pct"]) - 100) < 0.1
+    counts = {h["name"]: h["counts"] for h in hist["histograms"]}  # what each y axis counts, as the SQL does
+    assert counts == {"hist_mpg": "vehicles", "hist_speed": "samples", "hist_space_gap": "samples",
+                      "hist_time_gap": "samples"}
+    vehicles = client.get(f"{API_PREFIX}/runs/{rid}").json()["summary"]["vehicles_counted"]
+    speed = next(h for h in hist["histograms"] if h["name"] == "hist_speed")
+    assert sum(mpg["count"]) <= vehicles < sum(speed["count"])  # a vehicle is many samples
     tele = client.get(f"{API_PREFIX}/runs/{rid}/plots/telemetry").json()
     for profile in (tele["by_time"], tele["by_distance"]):
         assert {s["name"] for s in profile["series"]} == {"speed", "accel", "cumulative_energy"}
@@ -193,7 +382,7 @@ def test_multipart_upload_is_processed_and_ranked(client, server, pipeline):
     run = client.get(accepted["status_url"]).json()
     assert run["metadata"]["submitter"] == "lab-d" and run["metadata"]["params"] == {"v_des": 4.5}
     board = client.get(f"{API_PREFIX}/leaderboard/{SCENARIO}").json()
-    assert accepted["run_id"] in {r["run_id"] for r in board["rows"]}
+    assert accepted["run_id"] in _by_run(board)
 
 
 def test_raw_body_upload_with_metadata_in_query(client, server, pipeline):
@@ -304,7 +493,7 @@ def test_broken_trajectory_is_rejected_with_file_row_column(client, server, pipe
     assert "speed" in REQUIRED
     _error(client.get(f"{API_PREFIX}/runs/{run_id}/plots/timespace"), 404, "not_found")
     board = client.get(f"{API_PREFIX}/leaderboard/{SCENARIO}").json()
-    assert run_id not in {r["run_id"] for r in board["rows"]}
+    assert run_id not in _by_run(board) and run_id not in {a["run_id"] for a in board["awaiting"]}
 
 
 def test_vendored_libraries_are_served_from_installed_packages(client):

@@ -1,15 +1,21 @@
 """The pages in headless Chromium (Debian package) driven by Playwright, against uvicorn on loopback.
 
-Screenshots go to ``artifacts/screenshots/`` as test artifacts.
+Screenshots go to ``artifacts/screenshots/`` as test artifacts. The rank-band test ranks hand-built
+runs with known fleet mpg (:func:`test_api.record_run`) on ``i210-5lane-v1``, which no other test
+of the session's server uses, so the tie it shows is certain.
 """
 
 from __future__ import annotations
 
+import re
+import time
 from pathlib import Path
 
+import httpx
 import pytest
 from conftest import SCENARIO
 from playwright.sync_api import expect, sync_playwright
+from test_api import record_run
 
 from wavebench.web.paths import API_PREFIX
 
@@ -58,29 +64,56 @@ def test_home_lists_scenarios_with_baseline(page, server):
     _shot(page, "home")
 
 
-def test_leaderboard_rows_sort_search_and_open_run(page, server):
+def _entry_of(server, run_id: str) -> str:
+    return httpx.get(f"{server.url}{API_PREFIX}/runs/{run_id}", timeout=30).json()["entry_id"]
+
+
+def _reproduction_message(pipeline, run_id: str, timeout_s: float = 120.0) -> str:
+    """The run's re-simulation outcome once the check has run (the consumer may still have it queued)."""
+    deadline = time.monotonic() + timeout_s
+    while (outcome := pipeline.get_run(run_id).reproduction or {}).get("state") in (None, "pending"):
+        assert time.monotonic() < deadline, f"run {run_id}: reproduction still pending"
+        time.sleep(0.05)
+    return outcome["message"]
+
+
+def test_leaderboard_rows_sort_search_and_open_entry_and_run(page, server, pipeline):
     s = server.seeded
+    message = _reproduction_message(pipeline, s.smooth)
     page.goto(f"/leaderboard/{SCENARIO}")
     body = page.locator("#leaderboard tbody")
     expect(body.locator("tr")).not_to_have_count(0)
     for run_id in (s.baseline, s.smooth, s.rough):
-        expect(body.locator(f'a[href="/runs/{run_id}"]')).to_have_count(1)
-    expect(body.locator(".flag-black")).not_to_have_count(0)
+        entry = _entry_of(server, run_id)
+        expect(body.locator(f'tr[data-entry="{entry}"] a[href="/entries/{entry}"]')).not_to_have_count(0)
+    expect(body.locator(".flag-black")).not_to_have_count(0)  # the rough run's speed drop
+    expect(page.locator("#legend")).to_contain_text("100 (mpg / base − 1)")
+    expect(page.locator("#legend")).to_contain_text("100 (1 − base / mpg)")
+    expect(page.locator("#legend .drop-threshold").first).to_have_text("10")
     _shot(page, "leaderboard")
 
     first_rank = body.locator("tr").first.locator("td").first
-    expect(first_rank).to_have_text("1")
+    expect(first_rank).to_have_text(re.compile(r"^1(–\d+)?$"))
     page.locator("#leaderboard thead th", has_text="Rank").click()  # ascending already: now descending
-    expect(first_rank).not_to_have_text("1")
+    expect(first_rank).not_to_have_text(re.compile(r"^1(–\d+)?$"))
 
     page.get_by_role("searchbox").fill("follower-stopper")
     expect(body.locator("tr")).to_have_count(1)
     expect(body.locator("tr").first).to_contain_text("v_des=5")
     _shot(page, "leaderboard-search")
 
-    body.locator(f'a[href="/runs/{s.smooth}"]').click()
+    entry = _entry_of(server, s.smooth)
+    body.locator(f'a.entry-link[href="/entries/{entry}"]').first.click()
+    expect(page).to_have_url(f"{server.url}/entries/{entry}")
+    expect(page.locator("#entry")).to_have_attribute("data-loaded", "1")
+    expect(page.locator(f'#entry-runs tr[data-run="{s.smooth}"]')).to_contain_text(message)
+    _shot(page, "entry")
+    page.locator(f'#entry-runs a[href="/runs/{s.smooth}"]').click()
     expect(page).to_have_url(f"{server.url}/runs/{s.smooth}")
     expect(page.locator("#run-status")).to_have_text("status: done")
+    expect(page.locator(f'#run-reproduction a[href="/entries/{entry}"]')).to_have_count(1)
+    expect(page.locator("#run-reproduction")).to_contain_text("Reproduction:")
+    expect(page.locator("#kpis")).to_contain_text("Penetration requested / measured")
     expect(page.locator("#timespace .plotly")).to_have_count(1)
     expect(page.locator("#run")).to_have_attribute("data-drawn", "true")
     heatmaps = page.evaluate("document.getElementById('timespace').data.map(t => t.type)")
@@ -90,8 +123,49 @@ def test_leaderboard_rows_sort_search_and_open_run(page, server):
     baseline = page.evaluate("document.getElementById('timespace-baseline').data[0].type")
     assert baseline == "heatmap"
     expect(page.locator("#histograms .plotly")).to_have_count(1)
+    y_titles = page.evaluate("(() => { const l = document.getElementById('histograms').layout;"
+                             " return Object.keys(l).filter(k => k.startsWith('yaxis')).sort()"
+                             ".map(k => l[k].title.text); })()")
+    assert y_titles == ["vehicles", "samples", "samples", "samples"]  # fuel economy per vehicle, the rest per sample
     expect(page.locator("#by-time .plotly")).to_have_count(1)
     _shot(page, "run")
+
+
+#: Hand-built entries of the band test, fleet mpg per seed 1, 2, 3: ``first`` and ``second`` overlap.
+TIE_SCENARIO = "i210-5lane-v1"
+TIE = {"first": [25.0, 25.6, 24.4], "second": [24.8, 25.4, 24.2], "base": [20.0, 20.1, 19.9]}
+
+
+@pytest.fixture(scope="module")
+def tied(server, pipeline) -> dict[str, str]:
+    """Entry id of each of the :data:`TIE` entries (three seeds each, ``base`` the baseline)."""
+    controllers = {"first": "follower-stopper", "second": "pi_saturation", "base": "idm"}
+    runs = {}
+    for name, mpgs in TIE.items():
+        runs[name] = [record_run(pipeline, TIE_SCENARIO, controllers[name], seed, mpg, penetration=0.05,
+                                 baseline=(name == "base" and seed == 1),
+                                 reproduction={"state": "reproduced", "message": "reproduced"})
+                      for seed, mpg in zip((1, 2, 3), mpgs, strict=True)]
+    return {name: pipeline.get_run(ids[0]).metadata.entry_id for name, ids in runs.items()}
+
+
+def test_overlapping_intervals_share_a_rank_band_and_intervals_are_shown(page, tied):
+    page.goto(f"/leaderboard/{TIE_SCENARIO}")
+    expect(page.locator("#leaderboard")).to_have_attribute("data-loaded", "3")
+    rows = {name: page.locator(f'#leaderboard tbody tr[data-entry="{entry}"]') for name, entry in tied.items()}
+    rank = {name: row.locator("td").first for name, row in rows.items()}
+    expect(rank["first"]).to_have_text("1–2")
+    expect(rank["second"]).to_have_text("1–2")
+    expect(rank["base"]).to_have_text("3")
+    mpg = rows["first"].locator("td").nth(4)  # rank, controller, penetration, n, then fleet mpg
+    expect(mpg).to_have_text("25.00 [23.5, 26.5]")  # mean ± t(0.975, 2) · 0.6 / √3
+    expect(rows["first"].locator("td").nth(3)).to_have_text("3")
+    expect(rows["first"]).to_contain_text("3 reproduced")
+    expect(rows["first"]).to_contain_text("+25.00 [")  # the mpg change against the 20 mpg baseline
+    expect(rows["base"].locator("td").nth(5)).to_have_text("0.00 [0.0, 0.0]")  # paired with itself
+    expect(page.locator("#baseline-line")).to_contain_text("20.00 [19.8, 20.2]")
+    expect(page.locator("#awaiting")).to_contain_text("No runs awaiting re-processing")
+    _shot(page, "leaderboard-bands")
 
 
 def test_distribution_selector_reloads_the_table(page, server):
@@ -136,8 +210,8 @@ def test_submit_form_uploads_and_follows_the_run(page, server, pipeline):
     expect(page.locator("#submit-status")).to_have_attribute("data-status", "done", timeout=60_000)
     _shot(page, "submit")
     page.goto(f"/leaderboard/{SCENARIO}")
-    expect(page.locator(f'#leaderboard a[href="/runs/{run_id}"]')).to_have_count(1)
-    expect(page.locator("#leaderboard tbody")).to_contain_text("browser_controller")
+    entry = _entry_of(server, run_id)
+    expect(page.locator(f'#leaderboard tr[data-entry="{entry}"]')).to_contain_text("browser_controller")
 
 
 def test_submit_form_shows_the_error_of_a_bad_token(page, server):

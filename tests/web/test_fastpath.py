@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import gzip
+import time
 
 import httpx
 import pytest
@@ -121,6 +122,14 @@ def test_errors_and_unusual_requests_are_left_to_the_routes(client, server, plai
     assert head.status_code == plain.head(BOARD, headers=GZIP).status_code and _hits(server) == before
 
 
+def _wait_for_reproduction(pipeline, run_id: str, timeout_s: float = 120.0) -> None:
+    """Block until the server's re-simulation check of a done run is recorded (no longer pending)."""
+    deadline = time.monotonic() + timeout_s
+    while (pipeline.get_run(run_id).reproduction or {}).get("state") in (None, "pending"):
+        assert time.monotonic() < deadline, f"run {run_id}: reproduction still pending"
+        time.sleep(0.05)
+
+
 def test_a_processed_run_and_a_delete_invalidate_the_fast_path(client, server, pipeline):
     client.get(BOARD)
     before = _fast_get(client, server, BOARD)
@@ -132,8 +141,9 @@ def test_a_processed_run_and_a_delete_invalidate_the_fast_path(client, server, p
     run_id = response.json()["run_id"]
     try:
         assert pipeline.wait_until_processed(run_id, timeout_s=120).status == "done"
+        _wait_for_reproduction(pipeline, run_id)  # the check after processing moves the revision too
         after = _routed_get(client, server, BOARD, headers={"If-None-Match": before.headers["etag"]})
-        assert after.status_code == 200 and run_id in {r["run_id"] for r in after.json()["rows"]}
+        assert after.status_code == 200 and run_id in {rid for e in after.json()["entries"] for rid in e["run_ids"]}
         assert _fast_get(client, server, BOARD).content == after.content
     finally:
         assert client.delete(f"{API_PREFIX}/runs/{run_id}", headers=_auth(server.admin_token)).status_code == 204
@@ -149,7 +159,9 @@ def test_a_baseline_change_invalidates_the_fast_path(client, server, pipeline):
         # through the API (the route also clears its cache) ...
         marked = client.post(f"{API_PREFIX}/runs/{seeded.rough}/baseline", headers=_auth(server.admin_token))
         assert marked.status_code == 200, marked.text
-        assert _routed_get(client, server, BOARD).json()["baseline"]["run_id"] == seeded.rough
+        rebased = _routed_get(client, server, BOARD).json()
+        assert rebased["baseline"]["run_id"] == seeded.rough
+        assert seeded.rough in next(e for e in rebased["entries"] if e["entry_id"] == rebased["baseline_entry_id"])["run_ids"]
         assert _fast_get(client, server, BOARD).json()["baseline"]["run_id"] == seeded.rough
         # ... and behind the app's back, as the CLI would: only the catalog's revision moves
         pipeline.set_baseline(seeded.smooth)

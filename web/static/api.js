@@ -37,3 +37,32 @@ export function escapeHTML(text) {
   div.textContent = text === null || text === undefined ? "" : String(text);
   return div.innerHTML;
 }
+
+// An interval dict {value, low, high} of a registry column as text: "19.25 [18.9, 19.6]"; the ends
+// with one digit fewer than the value; no brackets without an interval (one seed).
+export function intervalParts(interval, column) {
+  if (!interval || interval.value === null || interval.value === undefined) return { value: "–", range: "" };
+  const scale = column.scale ?? 1;
+  const digits = column.decimals ?? 2;
+  const show = (x, d) => (column.signed ? signed(x * scale, d) : fmt(x * scale, d));
+  const value = show(interval.value, digits);
+  if (interval.low === null || interval.low === undefined) return { value, range: "" };
+  const ends = Math.max(digits - 1, 0);
+  return { value, range: `[${show(interval.low, ends)}, ${show(interval.high, ends)}]` };
+}
+
+export function intervalHTML(interval, column) {
+  const { value, range } = intervalParts(interval, column);
+  const title = interval && interval.method !== "none" ? ` title="95 % interval (${escapeHTML(interval.method)})"` : "";
+  return `<span class="value">${escapeHTML(value)}</span>` +
+    (range ? ` <span class="interval"${title}>${escapeHTML(range)}</span>` : "");
+}
+
+// The reproduction summary of an entry: "2 reproduced · 1 not checked".
+export function reproductionText(summary) {
+  if (!summary) return "–";
+  const parts = [["reproduced", "reproduced"], ["not_reproduced", "not reproduced"],
+    ["not_checked", "not checked"], ["pending", "pending"]]
+    .filter(([key]) => summary[key] > 0).map(([key, words]) => `${summary[key]} ${words}`);
+  return parts.length ? parts.join(" · ") : "–";
+}

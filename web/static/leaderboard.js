@@ -1,6 +1,7 @@
-// Leaderboard page: the ranked rows of the leaderboard JSON (its columns from the KPI registry) in a DataTable.
+// Leaderboard page: one row per entry of the leaderboard JSON (interval columns from the KPI
+// registry's descriptions in its "columns"), in a DataTable; below, the runs awaiting re-processing.
 import DataTable from "/vendor/datatables.mjs";
-import { escapeHTML, fmt, getJSON, paramsText, signed } from "/static/api.js";
+import { escapeHTML, fmt, getJSON, intervalHTML, intervalParts, paramsText, reproductionText } from "/static/api.js";
 
 const table = document.getElementById("leaderboard");
 const select = document.getElementById("distribution");
@@ -8,60 +9,106 @@ let dataTable = null;
 
 const FLAG_COLOURS = ["red", "black"];
 
-// One cell of a registry column: numbers scaled, rounded and signed as the column says; a column
-// marked by a flag shows the flag's triangle when the flag is set.
-function cell(column, row, flag) {
-  const value = row[column.name];
-  if (column.type === "string") {
-    const text = column.name === "submitted_at" ? (value || "").slice(0, 10) : value || "";
-    return escapeHTML(text);
-  }
-  if (column.type === "bool") return value ? "yes" : "";
-  const scaled = value === null || value === undefined ? null : value * column.scale;
-  const text = column.signed ? signed(scaled, column.decimals) : fmt(scaled, column.decimals);
-  if (flag && row[flag.name]) {
-    return `<span class="flag flag-${flag.colour}" title="${escapeHTML(flag.header)}: dropped by more than ` +
-      `${dropThreshold} %">▼ ${text}</span>`;
-  }
-  return text;
+// Cells are {display, sort}: DataTables shows one and orders by the other.
+const cell = (display, sort) => ({ display, sort: sort ?? display });
+const pick = (data, type) => (type === "display" || type === "filter" ? data.display : data.sort);
+
+function entryLink(e, text) {
+  return `<a class="entry-link" href="/entries/${encodeURIComponent(e.entry_id)}">${text}</a>`;
 }
 
-let dropThreshold = 10;
+function controllerCell(e) {
+  return entryLink(e, escapeHTML(e.controller)) +
+    `<div class="muted">${escapeHTML(paramsText(e.params))}</div>` +
+    (e.is_baseline ? ' <span class="badge">baseline</span>' : "");
+}
 
-function controllerCell(r) {
-  return `<a class="run-link" href="/runs/${encodeURIComponent(r.run_id)}">${escapeHTML(r.controller)}</a>` +
-    `<div class="muted">${escapeHTML(paramsText(r.params))}</div>` +
-    (r.is_baseline ? ' <span class="badge">baseline</span>' : "") +
-    (r.stale ? ' <span class="stale-mark" title="older model version">stale</span>' : "");
+function penetrationCell(e, measuredColumn) {
+  const requested = e.penetration === null || e.penetration === undefined ? "–" : fmt(100 * e.penetration, 1);
+  const measured = measuredColumn ? intervalParts(e.measured_penetration, measuredColumn).value : "–";
+  return `<span title="requested / measured">${escapeHTML(requested)} / ${escapeHTML(measured)}</span>`;
+}
+
+function flagsCell(e, flags, threshold) {
+  return flags.map((f) => {
+    const set = e[f.name];
+    const uncertain = e[`${f.name}_uncertain`];
+    if (!set && !uncertain) return "";
+    const words = `${f.label.toLowerCase()}${uncertain ? " (uncertain)" : ""}`;
+    const title = `${f.label}: the mean change is ${set ? "below" : "above"} −${threshold} %` +
+      (uncertain ? `, but its interval crosses −${threshold} %` : "");
+    return `<span class="flag flag-${f.colour}${uncertain ? " uncertain" : ""}" title="${escapeHTML(title)}">` +
+      `${set ? "▼" : "▽"} ${escapeHTML(words)}</span>`;
+  }).filter(Boolean).join("<br>");
+}
+
+function baselineLine(board, rank) {
+  const base = board.entries.find((e) => e.entry_id === board.baseline_entry_id);
+  const line = document.getElementById("baseline-line");
+  if (!base) {
+    line.textContent = "No baseline run for this scenario yet: changes cannot be computed.";
+    return;
+  }
+  line.innerHTML = `Baseline entry: ${entryLink(base, escapeHTML(base.controller))} (${base.n} ` +
+    `seed${base.n === 1 ? "" : "s"}), ${intervalHTML(base[rank.name], rank)} ${escapeHTML(rank.unit)}`;
+}
+
+function awaitingList(board) {
+  const list = document.getElementById("awaiting");
+  if (!board.awaiting.length) {
+    list.innerHTML = '<li class="muted">No runs awaiting re-processing.</li>';
+    return;
+  }
+  list.innerHTML = board.awaiting.map((a) =>
+    `<li data-run="${escapeHTML(a.run_id)}"><a href="/runs/${encodeURIComponent(a.run_id)}">${escapeHTML(a.run_id)}</a>` +
+    ` · ${escapeHTML(a.controller || "")} · seed ${escapeHTML(a.seed ?? "–")}` +
+    ` · energy ${escapeHTML(a.energy_version || "–")}, queries ${escapeHTML(a.query_version || "–")}` +
+    ` — <span class="stale-mark">${escapeHTML(a.note)}</span></li>`).join("");
 }
 
 function render(board) {
-  dropThreshold = board.drop_threshold_pct;
-  document.querySelectorAll(".drop-threshold").forEach((el) => { el.textContent = fmt(dropThreshold, 0); });
-  const flags = {};
-  board.columns.filter((c) => c.role === "flag").forEach((c, i) => {
-    flags[c.flags] = { ...c, colour: FLAG_COLOURS[i % FLAG_COLOURS.length] };
-  });
-  const shown = board.columns.filter((c) => c.role !== "flag");
+  const threshold = fmt(board.drop_threshold_pct, 0);
+  document.querySelectorAll(".drop-threshold").forEach((el) => { el.textContent = threshold; });
+  const flags = board.columns.filter((c) => c.role === "flag")
+    .map((c, i) => ({ ...c, colour: FLAG_COLOURS[i % FLAG_COLOURS.length] }));
+  const measured = board.columns.find((c) => c.name === "measured_penetration");
+  // The ranked figure and the changes against the baseline; the entry page lists every interval.
+  const shown = board.columns.filter((c) => c.role === "rank" || (c.role === "show" && c.signed));
   const rank = board.columns.find((c) => c.role === "rank");
-  const base = board.baseline;
-  document.getElementById("baseline-line").textContent = base
-    ? `Baseline: ${base.controller} (${base.run_id}), ${fmt(base[rank.name])} ${rank.unit}`
-    : "No baseline run for this scenario yet: improvements cannot be computed.";
-  const columns = [{ title: "Rank", className: "dt-right" }, { title: "Controller" },
-    ...shown.map((c) => ({ title: c.header, className: c.type === "string" ? "" : "dt-right" })),
-    { title: "Compare", orderable: false, searchable: false }];
-  const rows = board.rows.map((r) => [
-    r.rank,
-    controllerCell(r),
-    ...shown.map((c) => cell(c, r, flags[c.name])),
-    `<input type="checkbox" class="compare-pick" value="${escapeHTML(r.run_id)}" aria-label="compare">`,
+  baselineLine(board, rank);
+  awaitingList(board);
+  const columns = [
+    { title: "Rank", className: "dt-right rank" },
+    { title: "Controller" },
+    { title: "Penetration [%] requested / measured", className: "dt-right" },
+    { title: "n", className: "dt-right" },
+    ...shown.map((c) => ({ title: c.header, className: "dt-right" })),
+    { title: "Flags", className: "dt-left" },
+    { title: "Reproduced" },
+    { title: "Entry", orderable: false },
+    { title: "Compare", orderable: false, searchable: false },
+  ].map((c) => ({ ...c, render: pick }));
+  const rows = board.entries.map((e) => [
+    cell(escapeHTML(e.band_label), e.rank),
+    cell(controllerCell(e), `${e.controller} ${paramsText(e.params)}`),
+    cell(penetrationCell(e, measured), e.penetration),
+    cell(String(e.n), e.n),
+    ...shown.map((c) => cell(intervalHTML(e[c.name], c), e[c.name] ? e[c.name].value : null)),
+    cell(flagsCell(e, flags, threshold), (e.inflow_drop ? 2 : 0) + (e.speed_drop ? 1 : 0)),
+    cell(`<span class="reproduction">${escapeHTML(reproductionText(e.reproduction))}</span>`,
+      reproductionText(e.reproduction)),
+    cell(entryLink(e, "runs"), e.entry_id),
+    cell(`<input type="checkbox" class="compare-pick" value="${escapeHTML(e.run_ids[0])}" ` +
+      `data-entry="${escapeHTML(e.entry_id)}" aria-label="compare">`, ""),
   ]);
   if (dataTable) {
     dataTable.destroy();
     table.replaceChildren(); // the next table builds its own header from the columns
   }
-  dataTable = new DataTable(table, { data: rows, columns, order: [[0, "asc"]], pageLength: 25 });
+  dataTable = new DataTable(table, {
+    data: rows, columns, order: [[0, "asc"]], pageLength: 25,
+    createdRow: (tr, data, index) => { tr.dataset.entry = board.entries[index].entry_id; },
+  });
   table.dataset.loaded = String(rows.length);
 }
 
@@ -73,7 +120,7 @@ async function load() {
 document.getElementById("compare-button").addEventListener("click", () => {
   const picked = [...document.querySelectorAll(".compare-pick:checked")].map((box) => box.value);
   if (picked.length < 2) {
-    document.getElementById("compare-hint").textContent = "pick two or more runs to compare";
+    document.getElementById("compare-hint").textContent = "pick two or more entries to compare";
     return;
   }
   window.location.href = `/compare?runs=${picked.map(encodeURIComponent).join(",")}`;

@@ -36,7 +36,7 @@ export function drawHistograms(element, data) {
   const layout = { ...layoutBase, grid: { rows: 1, columns: Math.max(traces.length, 1), pattern: "independent" } };
   data.histograms.forEach((h, i) => {
     layout[`xaxis${i + 1}`] = { title: { text: `${h.label} [${h.unit}]` } };
-    layout[`yaxis${i + 1}`] = { title: { text: "vehicles" } };
+    layout[`yaxis${i + 1}`] = { title: { text: h.counts } }; // "vehicles" or "samples", from the SQL
   });
   return Plotly.react(element, traces, layout, config);
 }

@@ -1,4 +1,5 @@
-// Run page: status and KPIs from {API}/runs/{id}, plots from {API}/runs/{id}/plots/*, beside the baseline's.
+// Run page: status, reproduction and KPIs from {API}/runs/{id}, plots from {API}/runs/{id}/plots/*,
+// beside the baseline's; links to the run's entry.
 import { API, escapeHTML, fmt, getJSON, paramsText } from "/static/api.js";
 import { drawFlow, drawHistograms, drawProfiles, drawRegions, drawTimespace } from "/static/plots.js";
 
@@ -10,12 +11,25 @@ const laneSelect = document.getElementById("lane");
 const POLL_MS = 1000;
 const POLL_LIMIT = 600;
 
+const percent = (share) => (share === null || share === undefined ? "–" : fmt(100 * share, 1));
+
+// The re-simulation check: "reproduced", "not reproduced (fleet mpg 19.42 submitted, 21.03 re-simulated)", ...
+function showReproduction(run) {
+  const box = document.getElementById("run-reproduction");
+  const r = run.reproduction;
+  box.dataset.state = r ? r.state : "none";
+  box.innerHTML = `Reproduction: <span class="reproduction">${escapeHTML(r ? r.message : "not checked: no re-simulation recorded")}</span>` +
+    ` · <a class="entry-link" href="/entries/${encodeURIComponent(run.entry_id)}">entry ${escapeHTML(run.entry_id)}</a>`;
+}
+
 function kpiRows(run) {
   const m = run.metadata;
   const rows = [
     ["Scenario", `<a href="/leaderboard/${encodeURIComponent(m.scenario_id)}">${escapeHTML(m.scenario_id)}</a>`],
     ["Controller", `${escapeHTML(m.controller)} <span class="muted">${escapeHTML(paramsText(m.params))}</span>`],
-    ["Penetration", m.penetration === null ? "–" : `${fmt(100 * m.penetration, 1)} %`],
+    ["Entry", `<a class="entry-link" href="/entries/${encodeURIComponent(run.entry_id)}">${escapeHTML(run.entry_id)}</a>`],
+    ["Seed", escapeHTML(m.seed ?? "–")],
+    ["Penetration requested / measured", `${percent(m.penetration)} / ${percent(run.measured_penetration)} %`],
     ["Submitter", escapeHTML(m.submitter)],
     ["Engine", escapeHTML(`${m.engine || ""} ${m.engine_version || ""}`)],
   ];
@@ -86,13 +100,14 @@ async function follow() {
     const run = await getJSON(api);
     statusBox.textContent = `status: ${run.status}${run.stale ? " (stale: older model version)" : ""}`;
     statusBox.dataset.status = run.status;
+    showReproduction(run);
     if (run.status === "done") {
       document.querySelector("#kpis tbody").innerHTML = kpiRows(run);
       document.getElementById("by-distribution").innerHTML = distributionTable(run);
       return drawAll(run);
     }
     if (run.status === "rejected" || run.status === "failed") {
-      statusBox.innerHTML += `<ul class="error">${run.reasons.map((r) => `<li>${escapeHTML(r)}</li>`).join("")}</ul>`;
+      statusBox.innerHTML += `<ul class="error">${run.reasons.map((r) => `<li>${escapeHTML(r.message)}</li>`).join("")}</ul>`;
       return null;
     }
     await new Promise((resolve) => { setTimeout(resolve, POLL_MS); });
