@@ -21,16 +21,19 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
-from scipy import stats as _scipy_stats
+from scipy.special import stdtrit
 
 #: Confidence level of every interval shown.
 LEVEL = 0.95
 
 
+@lru_cache(maxsize=4096)
 def t_quantile(df: float, level: float = LEVEL) -> float:
-    """Two-sided Student-t critical value: ``t(1 - (1 - level) / 2, df)``."""
-    return float(_scipy_stats.t.ppf(1.0 - (1.0 - level) / 2.0, df))
+    """Two-sided Student-t critical value: ``t(1 - (1 - level) / 2, df)`` (scipy's inverse of the
+    t distribution function; the ufunc, not ``scipy.stats.t.ppf``, whose argument checks cost 100×)."""
+    return float(stdtrit(df, 1.0 - (1.0 - level) / 2.0))
 
 
 @dataclass(frozen=True)

@@ -28,13 +28,14 @@ from collections.abc import Iterable
 from typing import Any
 
 from wavebench.core import stats
+from wavebench.pipeline.kpi_columns import RUN_KPI_COLUMNS
 from wavebench.pipeline.leaderboard import DROP_THRESHOLD_PCT
 
-#: Per-run figures an entry summarises with a mean and interval.
-MEANS: tuple[str, ...] = (
-    "fuel_economy_mpg", "throughput_veh_per_hour", "avg_speed_m_per_s", "measured_penetration",
-    "lane_changes_per_100_veh", "safety_rate_pct",
-)
+#: Per-run figures an entry summarises with a mean and interval: every numeric KPI the leaderboard
+#: shows (registry role ``rank`` or ``show``), so a KPI added to the registry gets its interval too.
+MEANS: tuple[str, ...] = tuple(
+    c.name for c in RUN_KPI_COLUMNS
+    if c.source == "run_summary" and c.type in ("float64", "int64") and c.leaderboard in ("rank", "show"))
 
 #: Changes against the baseline entry: (name, per-run figure it compares).
 CHANGES: tuple[tuple[str, str], ...] = (
@@ -163,19 +164,22 @@ def rank_entries(rows: Iterable[dict[str, Any]], *,
         drop_threshold_pct: [%] drop of inflow or speed that sets a flag.
 
     Returns:
-        ``{"entries": [...ranked...], "baseline_entry_id": str | None, "awaiting": [stale rows]}``.
+        ``{"entries": [...ranked...], "baseline_entry_id": str | None, "awaiting": [stale rows],
+        "rows": {run_id: row}}`` (``rows``: the ranked runs' rows, for their per-run details).
     """
     current: dict[str, list[dict]] = defaultdict(list)
     awaiting = []
+    by_run: dict[str, dict] = {}
     for row in rows:
         if row.get("stale"):
             awaiting.append(row)
         else:
             current[row.get("entry_id") or row["run_id"]].append(row)
+            by_run[row["run_id"]] = row
     baseline_id = next((eid for eid, rs in current.items() if any(r.get("is_baseline") for r in rs)), None)
     base_rows = current.get(baseline_id) if baseline_id else None
     entries = [build_entry(eid, rs, base_rows, drop_threshold_pct) for eid, rs in current.items()]
     for entry in entries:
         entry["baseline_entry_id"] = baseline_id
     return {"entries": assign_bands(entries), "baseline_entry_id": baseline_id,
-            "awaiting": sorted(awaiting, key=lambda r: r["run_id"])}
+            "awaiting": sorted(awaiting, key=lambda r: r["run_id"]), "rows": by_run}

@@ -210,13 +210,13 @@ def _distributions(distribution_id: str) -> list[DistributionView]:
 def leaderboard(pipeline: Pipeline, scenario_id: str, distribution_id: str) -> Leaderboard:
     """The pipeline's ranked entries as the API answers them; raises NotFound.
 
-    Each entry carries the reproduction summary of its runs, read from the catalog's KPI rows of
-    the scenario; ``rows`` are those rows for the ranked runs, in the entries' order.
+    Each entry carries the reproduction summary of its runs, from the catalog's KPI rows the
+    entries were ranked from; ``rows`` are those rows for the ranked runs, in the entries' order.
     """
     scenario = get_scenario(scenario_id)
     known = _distributions(distribution_id)
     ranked = pipeline.entries(scenario_id, distribution_id)
-    stored = {r["run_id"]: r for r in pipeline.catalog.kpi_rows(scenario_id, distribution_id)}
+    stored = ranked["rows"]
     entries, rows = [], []
     for entry in ranked["entries"]:
         mine = [stored[rid] for rid in entry["run_ids"] if rid in stored]
