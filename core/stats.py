@@ -148,6 +148,6 @@ def saved_from_change(change: Interval) -> Interval:
         if c is None:
             return None
         ratio = 1.0 + c / 100.0
-        return 100.0 * (1.0 - 1.0 / ratio) if ratio > 0 else -math.inf
+        return 100.0 * (1.0 - 1.0 / ratio) if ratio > 0 else None  # mpg <= 0: no fuel figure
 
     return Interval(saved(change.value), saved(change.low), saved(change.high), change.n, change.method)

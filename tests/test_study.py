@@ -1,26 +1,33 @@
 """`wavebench study paper` end to end: simulate -> submit over HTTP -> processed -> figure files.
 
 The server is real uvicorn on 127.0.0.1 with the real pipeline and its consumer; simulations run
-in a real process pool and, in the last test, on a real Dask LocalCluster. The horizon is cut to
-60 s after the warm-up of the 22-vehicle ring so a run simulates in about a second.
+in a real process pool and, in one test, on a real Dask LocalCluster; the SUMO test runs real
+SUMO. The horizon is cut to 60 s after the warm-up of the 22-vehicle ring so a run simulates in
+about a second. The entries' intervals are checked against a t interval computed here from the
+run table with scipy, not through ``wavebench.core.stats``.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import socket
 import threading
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pandas as pd
 import pytest
 import uvicorn
+from scipy import stats
 from typer.testing import CliRunner
 
 from wavebench.cli import app
+from wavebench.sim import sumo
+from wavebench.study.entries import build_entries
 from wavebench.study.manifest import Manifest
-from wavebench.study.plan import RunSpec, paper_plan, resolve_duration
+from wavebench.study.plan import RunSpec, paper_plan, parse_seeds, resolve_duration
 from wavebench.study.table import VOLATILE_COLUMNS
 from wavebench.web.paths import API_PREFIX
 
@@ -32,6 +39,17 @@ SWEEP = ["--scenario", SCENARIO, "--duration", f"{DURATION:g}", "--penetrations"
 
 def _cli(*args: str):
     return CliRunner().invoke(app, ["study", "paper", *args], catch_exceptions=False)
+
+
+def _traces(html: str) -> list[dict]:
+    """The data traces of figure.html's ``Plotly.newPlot`` call (not the embedded plotly.js)."""
+    call = html.rindex("Plotly.newPlot(")
+    start = html.index("[", html.index(",", call))
+    return json.JSONDecoder().raw_decode(html, start)[0]
+
+
+def _error_bars(html: str) -> list[dict]:
+    return [t["error_y"] for t in _traces(html) if t.get("error_y", {}).get("array") is not None]
 
 
 @pytest.fixture(scope="module")
@@ -85,6 +103,20 @@ def test_study_runs_end_to_end_over_http(server, http_study):
     assert sorted(table["config_hash"]) == sorted(s.key for s in specs)
     assert table["fleet_mpg"].notna().all() and (table["fleet_mpg"] > 0).all()
     assert table["is_baseline"].sum() == 1 and table.loc[table["is_baseline"], "fuel_saved_pct"].item() == 0
+    base_mpg = table.loc[table["is_baseline"], "fleet_mpg"].item()
+    runs = table[~table["is_baseline"]]
+    assert np.allclose(runs["mpg_change_pct"], 100 * (runs["fleet_mpg"] / base_mpg - 1))
+    assert np.allclose(runs["fuel_saved_pct"], 100 * (1 - base_mpg / runs["fleet_mpg"]))
+
+    # One seed: the entries are the runs, with the same numbers and no interval; no error bars.
+    entries = pd.read_csv(out / "entries.csv")
+    assert len(entries) == len(table) and (entries["n"] == 1).all()
+    merged = entries.merge(table, on=["variant", "v_des_m_per_s"], suffixes=("", "_run"))
+    for column in ("fleet_mpg", "mpg_change_pct", "fuel_saved_pct", "speed_change_pct"):
+        assert np.allclose(merged[column], merged[f"{column}_run"]), column
+    assert entries[[c for c in entries.columns if c.endswith(("_low", "_high"))]].isna().all().all()
+    assert len(_traces(html)) >= 2 and not _error_bars(html)
+    assert not re.search(r"\[[+-]?\d", (out / "summary.md").read_text())  # no interval in brackets
 
     # The server ranks the same runs; the study's baseline became the fresh server's baseline, so
     # the leaderboard's improvements are the study table's.
@@ -181,6 +213,9 @@ def test_manifest_rejects_an_entry_that_does_not_match_its_hash(tmp_path):
     (["--v-des", "fast"], "v-des"),
     (["--url", "http://127.0.0.1:9"], "--token"),
     (["--executor", "ray"], "unknown executor"),
+    (["--seeds", "2-1"], "--seeds"),
+    (["--seeds", "0,1", "--seed", "2"], "not both"),
+    (["--engine", "flow"], "unknown engine"),
 ])
 def test_bad_options_fail_with_a_clear_message(args, needle, tmp_path):
     target = [] if "--url" in args else ["--data", str(tmp_path / "d")]
@@ -188,3 +223,126 @@ def test_bad_options_fail_with_a_clear_message(args, needle, tmp_path):
                                       *target, *args])
     assert result.exit_code != 0
     assert needle in result.output
+
+
+def _t_interval(values) -> tuple[float, float, float]:
+    """Mean and 95 % Student-t interval, computed here independently of wavebench.core.stats."""
+    values = np.asarray(values, dtype=float)
+    h = stats.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values))
+    return values.mean(), values.mean() - h, values.mean() + h
+
+
+def test_seeds_give_a_row_per_run_and_entries_with_t_intervals(tmp_path):
+    """--seeds 0-2: every configuration (the baseline too) per seed; entries paired by seed."""
+    out = tmp_path / "out"
+    args = ["--scenario", SCENARIO, "--duration", f"{DURATION:g}", "--penetrations", "0.1", "--v-des", "4",
+            "--gammas", "", "--workers", "2", "--seeds", "0-2", "--data", str(tmp_path / "data"),
+            "--out", str(out), "--json"]
+    result = _cli(*args)
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert (report["runs"], report["done"], report["seeds"], report["configurations"]) == (6, 6, [0, 1, 2], 2)
+
+    table = pd.read_csv(out / "table.csv")
+    assert len(table) == 6 and table["config_hash"].is_unique
+    assert sorted(table.loc[table["is_baseline"], "seed"]) == [0, 1, 2]
+    assert sorted(table.loc[~table["is_baseline"], "seed"]) == [0, 1, 2]
+    base = table[table["is_baseline"]].set_index("seed")
+    runs = table[~table["is_baseline"]].set_index("seed")
+    # Each run is compared with the baseline of its own seed.
+    assert np.allclose(runs["mpg_change_pct"], 100 * (runs["fleet_mpg"] / base["fleet_mpg"] - 1))
+
+    entries = pd.read_csv(out / "entries.csv")
+    assert len(entries) == 2 and (entries["n"] == 3).all() and (entries["seeds"] == "0,1,2").all()
+    fs = entries[~entries["is_baseline"]].iloc[0]
+    be = entries[entries["is_baseline"]].iloc[0]
+    assert fs["comparison"] == "paired"
+    for column in ("fleet_mpg", "avg_speed_m_per_s"):
+        for entry, rows in ((fs, runs), (be, base)):
+            mean, low, high = _t_interval(rows[column])
+            assert (entry[column], entry[f"{column}_low"], entry[f"{column}_high"]) == pytest.approx(
+                (mean, low, high), rel=1e-9), column
+    for change, column in (("mpg_change_pct", "fleet_mpg"), ("speed_change_pct", "avg_speed_m_per_s")):
+        d = runs[column] - base[column]
+        mean, low, high = (100 * x / base[column].mean() for x in _t_interval(d))
+        assert (fs[change], fs[f"{change}_low"], fs[f"{change}_high"]) == pytest.approx((mean, low, high),
+                                                                                       rel=1e-9), change
+    saved = [100 * (1 - 1 / (1 + fs[c] / 100)) for c in ("mpg_change_pct", "mpg_change_pct_low",
+                                                          "mpg_change_pct_high")]
+    assert (fs["fuel_saved_pct"], fs["fuel_saved_pct_low"], fs["fuel_saved_pct_high"]) == pytest.approx(saved)
+    assert fs["speed_drop"] == (fs["speed_change_pct"] < -10)
+    assert fs["speed_drop_uncertain"] == (fs["speed_change_pct_low"] < -10 < fs["speed_change_pct_high"])
+
+    bars = _error_bars((out / "figure.html").read_text())
+    assert len(bars) == 1  # the FollowerStopper line's one point
+    assert (bars[0]["arrayminus"][0], bars[0]["array"][0]) == pytest.approx(
+        (fs["fleet_mpg"] - fs["fleet_mpg_low"], fs["fleet_mpg_high"] - fs["fleet_mpg"]))
+    summary = (out / "summary.md").read_text()
+    assert "seeds 0, 1, 2 (n = 3 per configuration)" in summary
+    assert f"{fs['fleet_mpg']:.2f} mpg [{fs['fleet_mpg_low']:.2f}, {fs['fleet_mpg_high']:.2f}]" in summary
+
+
+def test_entries_welch_throughput_and_uncertain_flags():
+    """A baseline on other seeds: Welch; throughput changes and flags on the mean, uncertain near -10 %."""
+    def row(seed, baseline, mpg, throughput, speed):
+        return {"variant": "baseline" if baseline else "FS", "controller": "" if baseline else "follower-stopper",
+                "penetration": 0.0 if baseline else 0.1, "v_des_m_per_s": None if baseline else 4.0,
+                "gamma_per_s": None, "engine": "numpy", "duration_s": 900.0, "seed": seed,
+                "is_baseline": baseline, "fleet_mpg": mpg, "throughput_veh_per_hour": throughput,
+                "avg_speed_m_per_s": speed, "distance_weighted_speed_m_per_s": speed}
+
+    table = pd.DataFrame([row(0, True, 16.0, 6000, 4.0), row(1, True, 17.0, 6100, 4.2),
+                          row(2, True, 16.5, 6050, 4.1), row(5, False, 19.0, 5300, 3.4),
+                          row(6, False, 20.0, 5600, 3.9), row(7, False, 18.5, 5500, 3.9)])
+    entries = build_entries(table)
+    fs = entries[~entries["is_baseline"]].iloc[0]
+    assert fs["comparison"] == "welch" and fs["n"] == 3
+    runs, base = table[~table["is_baseline"]], table[table["is_baseline"]]
+    for change, column in (("mpg_change_pct", "fleet_mpg"), ("throughput_change_pct", "throughput_veh_per_hour"),
+                           ("speed_change_pct", "avg_speed_m_per_s")):
+        a, b = runs[column].to_numpy(float), base[column].to_numpy(float)
+        va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+        df = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
+        h = stats.t.ppf(0.975, df) * np.sqrt(va + vb)
+        diff = a.mean() - b.mean()
+        expected = tuple(100 * x / b.mean() for x in (diff, diff - h, diff + h))
+        assert (fs[change], fs[f"{change}_low"], fs[f"{change}_high"]) == pytest.approx(expected, rel=1e-9)
+    # Inflow: -9.6 % on the mean, its interval well below and above -10 %: not flagged, uncertain.
+    assert fs["throughput_change_pct"] > -10 and not fs["inflow_drop"] and fs["inflow_drop_uncertain"]
+    # Speed: -8.9 % on the mean, the interval reaching below -10 %: not flagged, uncertain.
+    assert not fs["speed_drop"] and fs["speed_drop_uncertain"]
+    assert entries.loc[entries["is_baseline"], "mpg_change_pct"].item() == 0
+
+
+def test_seed_lists_and_ranges():
+    assert parse_seeds("0,1,2") == [0, 1, 2]
+    assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
+    assert parse_seeds("3, 0-1,1") == [3, 0, 1]
+    for bad in ("2-1", "a", "", "-1", "1-x"):
+        with pytest.raises(ValueError, match="--seeds"):
+            parse_seeds(bad)
+    specs = paper_plan(SCENARIO, duration=DURATION, seeds=[0, 1], penetrations=[0.1], v_des=[4], gammas=[])
+    assert [(s.is_baseline, s.seed) for s in specs] == [(True, 0), (False, 0), (True, 1), (False, 1)]
+    assert paper_plan(SCENARIO, duration=DURATION, seed=4, penetrations=[0.1], v_des=[4], gammas=[])[1].seed == 4
+
+
+@pytest.mark.sumo
+@pytest.mark.skipif(not sumo.available(), reason="the SUMO backend is not installed (wavebench[sumo])")
+def test_engine_sumo_runs_the_study_on_sumo(tmp_path):
+    """--engine sumo on the tiniest plan: the baseline and one FollowerStopper run."""
+    out = tmp_path / "out"
+    args = ["--scenario", SCENARIO, "--duration", f"{DURATION:g}", "--penetrations", "0.1", "--v-des", "4",
+            "--gammas", "", "--workers", "2", "--engine", "sumo", "--data", str(tmp_path / "data"),
+            "--out", str(out), "--json"]
+    result = _cli(*args)
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert (report["engine"], report["runs"], report["done"]) == ("sumo", 2, 2)
+    table = pd.read_csv(out / "table.csv")
+    assert (table["engine"] == "sumo").all() and table["fleet_mpg"].notna().all()
+    numpy_keys = {s.key for s in paper_plan(SCENARIO, duration=DURATION, penetrations=[0.1], v_des=[4], gammas=[])}
+    assert not set(table["config_hash"]) & numpy_keys  # the engine is part of a run's identity
+    manifest = Manifest.load(out)
+    assert {e.spec.engine for e in manifest.entries.values()} == {"sumo"}
+    assert all(e.sim.get("collisions") == 0 for e in manifest.entries.values())
+    assert "on the sumo engine" in (out / "summary.md").read_text()

@@ -1,5 +1,8 @@
-"""The main job: simulate a baseline and two controllers on I-210, submit them over HTTP to the
-embedded leaderboard, wait for the pipeline, and serve the result.
+"""The main job: simulate a baseline and two controllers on I-210 with three seeds each, submit
+them over HTTP to the embedded leaderboard, wait for the pipeline, and serve the result.
+
+Simulations run in worker processes and each trajectory is submitted as soon as it is written,
+so the pipeline processes runs while others are still simulating.
 
 Everything is kept in one data directory, so a second demo reuses what the first one made:
 simulated trajectories are not re-simulated and runs already on the leaderboard are not
@@ -8,8 +11,9 @@ re-submitted (each demo run carries a key in its ``notes``).
 
 from __future__ import annotations
 
+import logging
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +27,11 @@ QUICK_HORIZON_S = 180.0
 
 #: Share of CAVs in the controlled demo runs (the paper studies 5 % and 10 %).
 DEMO_PENETRATION = 0.05
+
+#: Seeds of every demo run: three, so the leaderboard shows how much a result varies by seed.
+DEMO_SEEDS: tuple[int, ...] = (0, 1, 2)
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -116,59 +125,161 @@ def demo_token(data_dir: Path) -> str:
     return token
 
 
-def simulate_runs(scenario_id: str, sim_dir: Path, duration: float, seed: int,
-                  say: Callable[[str], None]) -> dict[str, Path]:
-    """Simulate every demo run not simulated yet; returns name -> trajectory file."""
+class Consumers:
+    """``n`` consumers of the pipeline's queue, in threads, each taking one run at a time.
+
+    The embedded consumer takes a batch of messages and processes them in turn; the demo submits
+    its runs while they are being simulated, so it processes them with its own consumers, side by
+    side (processing is mostly Arrow and DuckDB, which release the GIL). They keep consuming while
+    the demo serves, for runs submitted to it by hand.
+    """
+
+    def __init__(self, pipeline, n: int) -> None:
+        from wavebench.pipeline.worker import Worker
+
+        self._worker = Worker(pipeline.queue, pipeline.deps, pipeline.settings)
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._loop, name=f"wavebench-demo-consumer-{i}", daemon=True)
+                         for i in range(max(1, n))]
+
+    def start(self) -> None:
+        for t in self._threads:
+            t.start()
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self._worker.poll_once(wait_s=1.0, max_messages=1)  # short waits keep stop() responsive
+            except Exception:
+                log.exception("demo consumer: receiving or processing failed")
+                self._stop.wait(2.0)
+
+    def stop(self, timeout_s: float = 30.0) -> None:
+        self._stop.set()
+        for t in self._threads:
+            if t.is_alive():
+                t.join(timeout_s)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One demo run's trajectory file: a run of :data:`DEMO_RUNS` with one seed."""
+
+    run: DemoRun
+    seed: int
+    path: Path
+
+    @property
+    def label(self) -> str:
+        return f"{self.run.name} seed {self.seed}"
+
+
+def trajectories(scenario_id: str, sim_dir: Path, duration: float, seeds: Sequence[int]) -> list[Trajectory]:
+    """Every run of the demo, seed by seed (the fast baseline first, so processing starts early)."""
+    return [Trajectory(run, seed, sim_dir / f"{scenario_id}-{run.name}-T{duration:g}-s{seed}.parquet")
+            for seed in seeds for run in DEMO_RUNS]
+
+
+def simulate_runs(scenario_id: str, wanted: Sequence[Trajectory], duration: float, say: Callable[[str], None],
+                  executor=None) -> Iterator[Trajectory]:
+    """Yield each trajectory once its file is there: reused ones at once, the others as they are simulated.
+
+    Args:
+        scenario_id: the scenario.
+        wanted: the trajectories (:func:`trajectories`).
+        duration: [s] simulated time.
+        say: prints a line.
+        executor: runs the simulations in worker processes (``run(fn, jobs)`` yielding
+            ``(index, result)`` as they finish, as :class:`wavebench.study.executors.LocalExecutor`
+            does); None simulates here, one after the other, with a progress bar.
+    """
+    todo = []
+    for item in wanted:
+        if item.path.exists():
+            say(f"reusing {item.path}")
+            yield item
+        else:
+            item.path.parent.mkdir(parents=True, exist_ok=True)
+            todo.append(item)
+    if not todo:
+        return
+    if executor is None:
+        yield from _simulate_here(scenario_id, todo, duration, say)
+        return
+    say(f"simulating {len(todo)} runs, {min(executor.workers, len(todo))} at a time...")
+    jobs = [(scenario_id, t.run.controller, t.run.penetration, t.run.params, t.seed, duration, t.path)
+            for t in todo]
+    for index, info in executor.run(simulate, jobs):
+        say(_simulated(todo[index], info))
+        yield todo[index]
+
+
+def _simulated(item: Trajectory, info) -> str:
+    return f"{item.label}: {info.vehicles} vehicles, {info.rows} rows simulated in {info.wall_s:.1f} s"
+
+
+def _simulate_here(scenario_id: str, todo: Sequence[Trajectory], duration: float,
+                   say: Callable[[str], None]) -> Iterator[Trajectory]:
     # rich draws the bar; imported when the demo simulates, not when it is imported.
     from rich.progress import BarColumn, Progress, TimeRemainingColumn
 
-
-    sim_dir.mkdir(parents=True, exist_ok=True)
-    files: dict[str, Path] = {}
-    for run in DEMO_RUNS:
-        out = sim_dir / f"{scenario_id}-{run.name}-T{duration:g}-s{seed}.parquet"
-        files[run.name] = out
-        if out.exists():
-            say(f"reusing {out}")
-            continue
+    for item in todo:
+        run = item.run
         with Progress("[progress.description]{task.description}", BarColumn(),
                       "[progress.percentage]{task.percentage:>3.0f}%", TimeRemainingColumn()) as bar:
-            task = bar.add_task(f"simulating {run.name}", total=duration)
+            task = bar.add_task(f"simulating {item.label}", total=duration)
             info = simulate(scenario_id, run.controller, penetration=run.penetration, params=run.params,
-                            seed=seed, duration=duration, out=out,
+                            seed=item.seed, duration=duration, out=item.path,
                             progress=lambda t, total, task=task: bar.update(task, completed=t))
-        say(f"{run.name}: {info.vehicles} vehicles, {info.rows} rows in {info.wall_s:.1f} s")
-    return files
+        say(_simulated(item, info))
+        yield item
 
 
-def submit_runs(scenario_id: str, url: str, token: str, pipeline, files: dict[str, Path], duration: float, seed: int,
-                say: Callable[[str], None], timeout_s: float) -> list[str]:
-    """Submit over HTTP every demo run the leaderboard does not have yet; wait for all of them.
+def submit_runs(scenario_id: str, url: str, token: str, pipeline, ready: Iterable[Trajectory], duration: float,
+                say: Callable[[str], None], timeout_s: float, baseline_seed: int) -> list[str]:
+    """Submit over HTTP each trajectory the leaderboard does not have yet, as soon as it is ready;
+    then wait for all of them.
+
+    A run is known by the key in its notes (:meth:`DemoRun.key`); one already submitted and not
+    rejected is waited for, not submitted again. Only the baseline run of ``baseline_seed`` is
+    submitted as the scenario's baseline: the leaderboard compares with one run, and the first
+    baseline processed would otherwise depend on which consumer finished first.
 
     Returns:
-        The run ids of the demo's runs, in :data:`DEMO_RUNS` order.
-    """
+        The run ids, in the order the trajectories came.
 
-    existing = {r.metadata.notes: r for r in pipeline.list_runs(scenario_id=scenario_id, status="done")}
-    finished = []
-    for run in DEMO_RUNS:
-        key = run.key(duration, seed)
-        if key in existing:
-            say(f"{run.name}: already on the leaderboard as run {existing[key].run_id}")
-            finished.append(existing[key].run_id)
-            continue
-        query = [("scenario_id", scenario_id), ("controller", run.controller or "baseline"),
-                 ("filename", files[run.name].name), ("penetration", repr(run.penetration)),
-                 ("engine", "numpy"), ("seed", str(seed)), ("notes", key)]
-        query += [("param", f"{k}={v:g}") for k, v in run.params.items()]
-        if run.is_baseline:
-            query.append(("is_baseline", "true"))
-        with Client(url, token) as client:
-            accepted = upload_with_progress(client, files[run.name], query)
-            say(f"{run.name}: submitted as run {accepted['run_id']}, processing...")
-            result = client.wait(accepted["run_id"], timeout_s)
-        if result.get("status") != "done":
-            reasons = "; ".join(r.get("message", "") for r in result.get("reasons", []))
-            raise RuntimeError(f"{run.name}: run {accepted['run_id']} ended {result.get('status')}: {reasons}")
-        finished.append(accepted["run_id"])
-    return finished
+    Raises:
+        RuntimeError: a run did not end ``done`` (every run is waited for first; the message names each).
+    """
+    existing = {r.metadata.notes: r for r in pipeline.list_runs(scenario_id=scenario_id)
+                if r.status in ("queued", "processing", "done")}
+    pending: list[tuple[Trajectory, str]] = []
+    with Client(url, token) as client:
+        for item in ready:
+            run = item.run
+            key = run.key(duration, item.seed)
+            if key in existing:
+                known = existing[key]
+                where = "on the leaderboard" if known.status == "done" else f"submitted ({known.status})"
+                say(f"{item.label}: already {where} as run {known.run_id}")
+                pending.append((item, known.run_id))
+                continue
+            query = [("scenario_id", scenario_id), ("controller", run.controller or "baseline"),
+                     ("filename", item.path.name), ("penetration", repr(run.penetration)),
+                     ("engine", "numpy"), ("seed", str(item.seed)), ("notes", key)]
+            query += [("param", f"{k}={v:g}") for k, v in run.params.items()]
+            if run.is_baseline and item.seed == baseline_seed:
+                query.append(("is_baseline", "true"))
+            accepted = upload_with_progress(client, item.path, query, progress=False)
+            say(f"{item.label}: submitted as run {accepted['run_id']}")
+            pending.append((item, accepted["run_id"]))
+        say(f"waiting for {len(pending)} runs to be processed...")
+        failed = []
+        for item, run_id in pending:
+            result = client.wait(run_id, timeout_s)
+            if result.get("status") != "done":
+                reasons = "; ".join(r.get("message", "") for r in result.get("reasons", []))
+                failed.append(f"{item.label}: run {run_id} ended {result.get('status')}: {reasons}")
+    if failed:
+        raise RuntimeError("\n".join(failed))
+    return [run_id for _, run_id in pending]

@@ -2,7 +2,7 @@
 
 The submitter is always the token's holder, never a field, so nobody can submit in someone
 else's name; a run declared as a baseline needs an admin token because it changes every other
-run's improvement figures.
+run's mpg change and fuel saved.
 """
 
 from __future__ import annotations

@@ -3,6 +3,9 @@
 Each step, for every vehicle in the network (read through libsumo by direct calls, which beat
 subscriptions under libsumo):
 
+0. name the vehicles SUMO inserted in this step, in entry order, and choose the CAVs among them
+   (:class:`wavebench.sim.sumo.demand.EntryNames`, the numpy engine's rule); CAVs keep their lane
+   (lane-change mode 0) unless ``engine.cav_lane_change=1``, as in the numpy engine;
 1. read speed, lane index, lane position, edge and odometer;
 2. find leaders and followers ourselves, vectorised: sort by (lane index, reference-line
    position); the next vehicle in the same lane is the leader (wrapping around on a ring). That
@@ -15,6 +18,9 @@ subscriptions under libsumo):
    safe-speed, acceleration and speed-limit checks are off and our command is what happens (the
    fail-safe does their job, identically in both engines). SUMO's collision check stays on
    (``--collision.action warn``) and counts any collision into ``RunInfo.collisions`` (:class:`wavebench.sim.run.RunInfo`).
+
+The trajectory carries the run's ``wavebench.run`` provenance record (engine ``sumo``, SUMO's own
+version, the controller, human IDM, fail-safe and engine parameters in force).
 
 With ``--step-method.ballistic`` SUMO advances a vehicle by ``(v + v') dt / 2`` when told its next
 speed is ``v'``: the same ballistic scheme as the numpy engine.
@@ -37,11 +43,12 @@ from wavebench.sim.car_following import IDMParams, get_model, idm_accel
 from wavebench.sim.controllers import Controller, Observation, make_controller
 from wavebench.sim.engine import EngineParams, equilibrium_speed
 from wavebench.sim.failsafe import SafetyBounds, apply_failsafe
-from wavebench.sim.noise import HUMAN_NOISE_STD, accel_noise, make_rng
+from wavebench.sim.noise import accel_noise, make_rng
 from wavebench.sim.params import params_from_overrides
+from wavebench.sim.provenance import run_record
 from wavebench.sim.road import Road
 from wavebench.sim.run import RunInfo, split_params
-from wavebench.sim.sumo.demand import CAV_PREFIX, HUMAN_PREFIX, Demand, write_demand
+from wavebench.sim.sumo.demand import CAV_PREFIX, HUMAN_PREFIX, Demand, EntryNames, write_demand
 from wavebench.sim.sumo.install import require_libsumo
 from wavebench.sim.sumo.network import Network, build_network
 from wavebench.sim.sumo.trajectory import StepRows
@@ -49,6 +56,16 @@ from wavebench.sim.trajectory import TrajectoryWriter
 
 #: [s] SUMO never teleports a vehicle stuck in a jam (its default would after 300 s).
 _NO_TELEPORT = "-1"
+#: SUMO lane-change mode of a CAV that keeps its lane (``engine.cav_lane_change=0``, as in the
+#: numpy engine): no strategic, cooperative, speed-gain or keep-right changes.
+_KEEP_LANE = 0
+#: ``EngineParams`` fields the SUMO backend does not honour, because SUMO does that job itself:
+#: they must keep their defaults (``insert_decel``: SUMO's IDM judges when an insertion is safe).
+_NOT_HONOURED = ("insert_decel",)
+
+def sumo_version(ls: Any) -> str:
+    """SUMO's own version string as libsumo reports it, e.g. ``"SUMO 1.28.0"``."""
+    return str(ls.getVersion()[1])
 
 
 def _sumo_args(network: Network, routes: Path, scenario: Scenario, seed: int) -> list[str]:
@@ -112,11 +129,15 @@ def run(
             vehicles are human (the baseline), whatever ``penetration`` says.
         penetration: share of CAVs in [0, 1], spread evenly in insertion order.
         params: ``--param K=V`` overrides as in :func:`wavebench.sim.run.simulate`: no prefix for the
-            controller, ``human.`` for the human IDM, ``failsafe.`` for the fail-safe bounds
-            (``lc.`` and ``engine.`` belong to the numpy engine and are refused).
+            controller, ``human.`` for the human IDM, ``failsafe.`` for the fail-safe bounds,
+            ``engine.`` for :class:`~wavebench.sim.engine.EngineParams` (noise, ring perturbation,
+            anticipation, CAV lane changes, inflow jitter; ``insert_decel`` only at its default,
+            SUMO judges insertions itself). ``lc.`` belongs to the numpy engine's MOBIL and is
+            refused (SUMO changes lanes with LC2013).
         seed: seeds our acceleration noise and SUMO's random streams.
         duration: [s] simulated time; the scenario's warm-up plus horizon when None.
-        out: trajectory file, ``.parquet`` or ``.csv``, in the contract's schema.
+        out: trajectory file, ``.parquet`` or ``.csv``, in the contract's schema, with the run's
+            ``wavebench.run`` provenance record (:func:`wavebench.sim.provenance.run_record`).
         progress: called as ``progress(simulated_s, total_s)`` every few simulated seconds.
         human: the human drivers' IDM parameters; the seed paper's (with ``human.`` overrides) when None.
         bounds: fail-safe bounds; defaults with ``failsafe.`` overrides when None.
@@ -136,7 +157,9 @@ def run(
     if not total > 0:
         raise ValueError(f"duration must be > 0 s, got {total}")
     groups = split_params(params or {})
-    unused = sorted(f"{g}.{k}" for g in ("lc", "engine") for k in groups[g])
+    engine = params_from_overrides(EngineParams, groups["engine"])
+    unused = sorted([f"lc.{k}" for k in groups["lc"]] +
+                    [f"engine.{k}" for k in _NOT_HONOURED if getattr(engine, k) != getattr(EngineParams(), k)])
     if unused:
         raise ValueError(f"--param {', '.join(unused)}: not used by the SUMO backend (SUMO changes lanes "
                          "and inserts vehicles itself)")
@@ -145,7 +168,8 @@ def run(
     ctrl = make_controller(controller, groups["controller"]) if isinstance(controller, str) else controller
     if ctrl is not None:
         ctrl.reset()
-    share = penetration if ctrl is not None else 0.0
+    share = float(penetration) if ctrl is not None else 0.0
+    names = EntryNames(share)
 
     with tempfile.TemporaryDirectory(prefix="wavebench-sumo-") as tmp:
         work = Path(workdir) if workdir is not None else Path(tmp)
@@ -156,15 +180,20 @@ def run(
             # The numpy engine's start: even slots shifted by a uniform jitter drawn first from
             # the run's generator, everybody at the equilibrium speed of the even spacing.
             spacing = scenario.length / scenario.n_vehicles
-            jitter = rng.uniform(-1.0, 1.0, scenario.n_vehicles) * EngineParams().ring_perturbation
+            jitter = rng.uniform(-1.0, 1.0, scenario.n_vehicles) * engine.ring_perturbation
             v_start = equilibrium_speed(get_model("idm"), human, spacing - scenario.vehicle_length,
                                         scenario.segments[0].speed_limit)
-        demand = write_demand(scenario, network, work, duration=total, penetration=share, human=human,
-                              ring_jitter=jitter, ring_speed=v_start)
+        # A road's headway stretches are drawn first from the run's generator instead.
+        demand = write_demand(scenario, network, work, duration=total, human=human, rng=rng,
+                              inflow_jitter=engine.inflow_jitter, ring_jitter=jitter, ring_speed=v_start)
         ls.start(_sumo_args(network, demand.path, scenario, seed))
         try:
-            with TrajectoryWriter(Path(out)) as sink:
-                counts = _loop(ls, scenario, network, demand, ctrl, human, bounds, rng, total, sink, progress)
+            record = run_record(scenario=scenario, engine="sumo", engine_version=sumo_version(ls), controller=ctrl,
+                                penetration=share, seed=seed, duration=int(round(total / scenario.dt)) * scenario.dt,
+                                human_model="idm", human_params=human, failsafe=bounds, engine_params=engine)
+            with TrajectoryWriter(Path(out), provenance=record) as sink:
+                counts = _loop(ls, scenario, network, demand, names, ctrl, human, bounds, engine, rng, total,
+                               sink, progress)
         finally:
             ls.close()
     rows, vehicles, cavs, collisions = counts
@@ -183,9 +212,10 @@ def _human_accel(gap: np.ndarray, v: np.ndarray, dv: np.ndarray, v0: np.ndarray,
     return idm_accel(gap, v, dv, SimpleNamespace(**{**dataclasses.asdict(p), "v0": np.minimum(p.v0, v0)}))
 
 
-def _loop(ls: Any, scenario: Scenario, network: Network, demand: Demand, ctrl: Controller | None,
-          human: IDMParams, bounds: SafetyBounds, rng: np.random.Generator, total: float,
-          sink: TrajectoryWriter, progress: Callable[[float, float], None] | None) -> tuple[int, int, int, int]:
+def _loop(ls: Any, scenario: Scenario, network: Network, demand: Demand, names: EntryNames,
+          ctrl: Controller | None, human: IDMParams, bounds: SafetyBounds, engine: EngineParams,
+          rng: np.random.Generator, total: float, sink: TrajectoryWriter,
+          progress: Callable[[float, float], None] | None) -> tuple[int, int, int, int]:
     veh = ls.vehicle
     dt = scenario.dt
     n_steps = int(round(total / dt))
@@ -194,24 +224,38 @@ def _loop(ls: Any, scenario: Scenario, network: Network, demand: Demand, ctrl: C
     length = scenario.vehicle_length
     lane_y = np.asarray(network.lane_y)
     # Humans anticipate a lower limit downstream exactly as in the numpy engine.
-    road = Road.from_scenario(scenario, EngineParams().anticipation_decel)
+    road = Road.from_scenario(scenario, engine.anticipation_decel)
     segment_of = {e: (0 if ring else k) for k, e in enumerate(network.edges)}
-    # Per-vehicle memory indexed by insertion order: the previous speed, and the four command
-    # stages of the step that ends at the next row (rows carry the commands that brought the
-    # vehicle there, as the numpy engine's rows do; a vehicle's first row has none).
+    # Per-vehicle memory indexed by schedule order: the contract name and type given on entry,
+    # the previous speed, and the four command stages of the step that ends at the next row
+    # (rows carry the commands that brought the vehicle there, as the numpy engine's rows do; a
+    # vehicle's first row has none).
     index = {vid: k for k, vid in enumerate(demand.ids)}
-    prev_speed = np.full(len(demand.ids), np.nan)
-    last_cmd = np.full((4, len(demand.ids)), np.nan)
-    seen = np.zeros(len(demand.ids), dtype=bool)
-    cav_of = np.fromiter((i.startswith(CAV_PREFIX + "_") for i in demand.ids), bool, len(demand.ids))
+    n_all = len(demand.ids)
+    prev_speed = np.full(n_all, np.nan)
+    last_cmd = np.full((4, n_all), np.nan)
+    seen = np.zeros(n_all, dtype=bool)
+    name_of = np.empty(n_all, dtype=object)
+    cav_of = np.zeros(n_all, dtype=bool)
+    cav_std, human_std = engine.cav_noise_std, engine.noise_std
     collisions = rows = 0
     report_every = max(1, int(round(10.0 / dt)))
 
     for step in range(n_steps):
         ls.simulationStep()
         collisions += ls.simulation.getCollidingVehiclesNumber()
-        for vid in ls.simulation.getDepartedIDList():
-            veh.setSpeedMode(vid, 0)
+        departed = sorted(ls.simulation.getDepartedIDList(), key=index.__getitem__)
+        if departed:
+            # Named and typed in entry order, as the numpy engine's inflow does (demand.py).
+            new = np.fromiter(map(index.__getitem__, departed), np.int64, len(departed))
+            entry_names, entry_cav = names.name(len(departed))
+            name_of[new], cav_of[new] = entry_names, entry_cav
+            for vid, is_cav in zip(departed, entry_cav.tolist(), strict=True):
+                if is_cav:
+                    veh.setType(vid, CAV_PREFIX)
+                    if not engine.cav_lane_change:
+                        veh.setLaneChangeMode(vid, _KEEP_LANE)
+                veh.setSpeedMode(vid, 0)
         ids = veh.getIDList()
         n = len(ids)
         t = round(step * dt, 2)  # SUMO's own output stamps this state with the step just executed
@@ -239,7 +283,7 @@ def _loop(ls: Any, scenario: Scenario, network: Network, demand: Demand, ctrl: C
         dv = v_lead - v
 
         sink.write(StepRows(
-            t=t, ids=ids, x=s, y=np.zeros(n) if ring else lane_y[lane], speed=v,
+            t=t, ids=name_of[k].tolist(), x=s, y=np.zeros(n) if ring else lane_y[lane], speed=v,
             gap=np.where(has_leader, gap, np.nan), leader=nb.leader, follower=nb.follower,
             rel_speed=np.where(has_leader, dv, np.nan),
             accel_raw=last_cmd[0, k], accel_noise=last_cmd[1, k], accel_failsafe=last_cmd[2, k],
@@ -254,8 +298,8 @@ def _loop(ls: Any, scenario: Scenario, network: Network, demand: Demand, ctrl: C
             obs = Observation(t=t, dt=dt, vid=k[c], gap=gap[c], v=v[c], v_lead=v_lead[c],
                               has_leader=has_leader[c], speed_limit=limit[c])
             raw[c] = np.asarray(ctrl.accel(obs), dtype=float)
-        # Noise is a human trait (seed paper, sec. 2): CAVs execute their command exactly.
-        noisy = raw + accel_noise(rng, np.where(is_cav, 0.0, HUMAN_NOISE_STD), n)
+        # Noise is a human trait (seed paper, sec. 2): CAVs execute their command exactly by default.
+        noisy = raw + accel_noise(rng, np.where(is_cav, cav_std, human_std), n)
         applied = apply_failsafe(noisy, gap, v, v_lead, dt, bounds, v_cap=limit)
         last_cmd[:, k] = (raw, noisy, apply_failsafe(raw, gap, v, v_lead, dt, bounds, v_cap=limit), applied)
         prev_speed[k] = v
@@ -266,4 +310,4 @@ def _loop(ls: Any, scenario: Scenario, network: Network, demand: Demand, ctrl: C
     return rows, int(seen.sum()), int((seen & cav_of).sum()), collisions
 
 
-__all__ = ["HUMAN_PREFIX", "RunInfo", "run"]
+__all__ = ["HUMAN_PREFIX", "RunInfo", "run", "sumo_version"]

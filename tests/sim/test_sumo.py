@@ -9,10 +9,18 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from wavebench.core import provenance
 from wavebench.core.scenarios import SCENARIOS, get_scenario
 from wavebench.core.trajectory import SCHEMA, vehicle_type_from_id
+from wavebench.core.version import VERSION
 from wavebench.sim import sumo
+from wavebench.sim.car_following import IDMParams
+from wavebench.sim.controllers.follower_stopper import FollowerStopperParams
+from wavebench.sim.engine import EngineParams
 from wavebench.sim.failsafe import SafetyBounds
+from wavebench.sim.provenance import overrides_from_record
+from wavebench.sim.sumo.backend import sumo_version
+from wavebench.sim.sumo.demand import arrivals
 from wavebench.sim.sumo.network import build_network, read_lanes
 from wavebench.sim.trajectory import read_table
 
@@ -101,6 +109,8 @@ def test_sumo_executes_our_commands_exactly(ring_run) -> None:
 def test_numpy_engine_parameters_are_refused(tmp_path) -> None:
     with pytest.raises(ValueError, match=r"lc\.politeness"):
         sumo.run("ring-22-v1", params={"lc.politeness": 0.5}, duration=1.0, out=tmp_path / "t.parquet")
+    with pytest.raises(ValueError, match=r"engine\.insert_decel"):
+        sumo.run("ring-22-v1", params={"engine.insert_decel": 3.0}, duration=1.0, out=tmp_path / "t.parquet")
     with pytest.raises(ValueError, match="max_deccel"):
         sumo.run("ring-22-v1", params={"failsafe.max_deccel": 5}, duration=1.0, out=tmp_path / "t.parquet")
 
@@ -121,6 +131,7 @@ def test_highway_run_with_cavs_writes_csv_in_the_schema(tmp_path) -> None:
                         penetration=0.1, duration=160.0, out=out)
     table = read_table(out)
     assert table.schema.equals(SCHEMA)
+    assert provenance.read(out)["engine"] == "sumo"  # the CSV's first line
     d = table.to_pandas()
     assert info.collisions == 0 and info.rows == len(d)
     assert d.speed.min() >= 0 and d.headway.dropna().min() >= 0
@@ -154,3 +165,64 @@ def test_leaders_are_the_next_vehicle_in_the_lane_on_a_multilane_road(tmp_path) 
     ahead = by_id.loc[with_leader.leader_id, "x"].to_numpy() > with_leader.x.to_numpy()
     assert same_lane.all() and ahead.all()
     assert np.allclose(by_id.loc[with_leader.leader_id, "x"].to_numpy() - with_leader.x - 5.0, with_leader.headway)
+
+
+def test_trajectory_carries_the_runs_provenance(ring_run) -> None:
+    info, _ = ring_run
+    record = provenance.read(info.out)
+    scenario = get_scenario("ring-22-v1")
+    assert record["format"] == provenance.FORMAT and record["scenario_id"] == "ring-22-v1"
+    assert record["scenario_hash"] == provenance.scenario_hash(scenario)
+    assert record["engine"] == "sumo" and record["wavebench_version"] == VERSION
+    assert record["engine_version"] == sumo_version(sumo.require_libsumo())
+    assert record["engine_version"].startswith("SUMO ")
+    assert record["controller"] == "follower-stopper" and record["controller_source_hash"] is None
+    assert record["params"] == dataclasses.asdict(FollowerStopperParams())
+    assert record["penetration"] == 0.05 and record["seed"] == 3
+    assert record["duration"] == 240.0 and record["dt"] == scenario.dt
+    settings = record["settings"]
+    assert settings["human_model"] == "idm" and settings["human"] == dataclasses.asdict(IDMParams())
+    assert settings["failsafe"] == dataclasses.asdict(SafetyBounds())
+    assert settings["engine"] == dataclasses.asdict(EngineParams())
+    assert "lc" not in settings  # SUMO's LC2013 changes lanes, not MOBIL
+
+
+def test_provenance_records_overrides_and_runs_the_experiment_again(tmp_path) -> None:
+    params = {"v_des": 4.0, "human.T": 1.2, "failsafe.max_decel": 6.0, "engine.noise_std": 0.2}
+    first, again = tmp_path / "first.parquet", tmp_path / "again.parquet"
+    sumo.run("ring-22-v1", controller="follower-stopper", penetration=0.1, params=params, seed=5,
+             duration=20.0, out=first)
+    record = provenance.read(first)
+    assert record["params"]["v_des"] == 4.0 and record["settings"]["human"]["T"] == 1.2
+    assert record["settings"]["failsafe"]["max_decel"] == 6.0 and record["settings"]["engine"]["noise_std"] == 0.2
+    assert record["penetration"] == 0.1 and record["seed"] == 5 and record["duration"] == 20.0
+    sumo.run(record["scenario_id"], controller=record["controller"], penetration=record["penetration"],
+             params=overrides_from_record(record), seed=record["seed"], duration=record["duration"], out=again)
+    assert pq.read_table(first).equals(pq.read_table(again))
+    assert provenance.read(again) == record
+
+
+def test_arrivals_follow_the_jittered_inflow_of_the_numpy_engine() -> None:
+    t, lane = arrivals(5, 2050.0, 3600.0, 0.5, np.random.default_rng(0))
+    headway = 3600.0 / 2050.0
+    assert (np.diff(t) >= 0).all() and set(lane.tolist()) == set(range(5))
+    assert t[:5] == pytest.approx(np.arange(5) / 5 * headway)  # lanes start phased as in sim.inflow
+    for k in range(5):
+        gaps = np.diff(t[lane == k]) / headway
+        assert gaps.min() >= 0.5 - 1e-9 and gaps.max() <= 1.5 + 1e-9
+        assert gaps.mean() == pytest.approx(1.0, abs=0.015)  # the mean rate (std of the mean: 0.006)
+    plain, _ = arrivals(5, 2050.0, 60.0, 0.0, np.random.default_rng(0))
+    assert np.diff(plain) == pytest.approx(np.full(len(plain) - 1, headway / 5))
+
+
+def test_cavs_are_chosen_in_entry_order_over_all_lanes(tmp_path) -> None:
+    # Every 10th vehicle to enter is a CAV, whatever the lane, so every lane carries CAVs.
+    out = tmp_path / "i210.parquet"
+    info = sumo.run("i210-5lane-v1", controller="follower-stopper", params={"v_des": 5.0}, penetration=0.1,
+                    duration=120.0, out=out)
+    d = pq.read_table(out, columns=["time_step", "id", "lane_id", "vehicle_type"]).to_pandas()
+    first = d.sort_values("time_step", kind="stable").groupby("id", sort=False).first()
+    assert info.vehicles == len(first) and info.cavs == int((first.vehicle_type == "av").sum())
+    assert info.cavs == round(0.1 * info.vehicles)
+    assert set(first[first.vehicle_type == "av"].lane_id) == set(range(5))
+    assert (d.groupby("id").lane_id.nunique()[first[first.vehicle_type == "av"].index] == 1).all()  # CAVs keep their lane

@@ -1,4 +1,4 @@
-"""`wavebench token`, `wavebench submit` and `wavebench serve` from the command line."""
+"""`wavebench token`, `wavebench simulate`, `wavebench submit` and `wavebench serve` from the command line."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from conftest import SCENARIO
 from typer.testing import CliRunner
 
 from wavebench.cli import app
+from wavebench.core import provenance
 from wavebench.web.auth import TokenStore
 from wavebench.web.paths import API_PREFIX
 
@@ -53,6 +54,121 @@ def test_submit_reports_the_server_error(server):
     assert "401 unauthorized" in result.stderr
 
 
+
+def test_simulate_seeds_writes_one_file_per_seed_with_its_seed_in_the_provenance(tmp_path):
+    base = ["simulate", "ring-22-v1", "-c", "follower-stopper", "-p", "v_des=4", "--duration", "20"]
+    result = CliRunner().invoke(app, [*base, "--seeds", "0-2", "-o", str(tmp_path / "fs.parquet")])
+    assert result.exit_code == 0, result.output
+    lines = result.stdout.strip().splitlines()
+    assert len(lines) == 3, result.stdout
+    for seed, line in zip((0, 1, 2), lines, strict=True):
+        path = tmp_path / f"fs-seed{seed}.parquet"
+        assert f"seed={seed}:" in line and line.endswith(str(path))
+        record = provenance.read(path)
+        assert record["seed"] == seed and record["scenario_id"] == "ring-22-v1"
+        assert record["controller"] == "follower-stopper" and record["params"]["v_des"] == 4
+    assert not (tmp_path / "fs.parquet").exists()
+
+    # one seed again, alone: the same bytes
+    again = CliRunner().invoke(app, [*base, "--seed", "1", "-o", str(tmp_path / "again.parquet")])
+    assert again.exit_code == 0, again.output
+    assert (tmp_path / "again.parquet").read_bytes() == (tmp_path / "fs-seed1.parquet").read_bytes()
+
+
+def test_simulate_seeds_in_worker_processes_with_a_seed_field(tmp_path):
+    out = tmp_path / "{seed}" / "base.csv"
+    result = CliRunner().invoke(app, ["simulate", "ring-22-v1", "--duration", "20", "--seeds", "0,2",
+                                      "--workers", "2", "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    assert len(result.stdout.strip().splitlines()) == 2
+    assert [provenance.read(tmp_path / s / "base.csv")["seed"] for s in ("0", "2")] == [0, 2]
+    alone = CliRunner().invoke(app, ["simulate", "ring-22-v1", "--duration", "20", "--seed", "2",
+                                     "-o", str(tmp_path / "alone.csv")])
+    assert alone.exit_code == 0, alone.output
+    assert (tmp_path / "alone.csv").read_bytes() == (tmp_path / "2" / "base.csv").read_bytes()
+
+
+def test_simulate_refuses_bad_seeds(tmp_path):
+    out = str(tmp_path / "x.parquet")
+    for args, message in ((["--seeds", "3-1"], "A <= B"), (["--seeds", "a"], "not a seed"),
+                          (["--seeds", "1", "--seed", "2"], "not both")):
+        result = CliRunner().invoke(app, ["simulate", "ring-22-v1", "-o", out, *args])
+        assert result.exit_code == 2 and message in result.output, result.output
+    assert not list(tmp_path.iterdir())
+
+
+def _delete(server, run_ids) -> None:
+    for run_id in run_ids:
+        deleted = httpx.delete(f"{server.url}{API_PREFIX}/runs/{run_id}",
+                               headers={"Authorization": f"Bearer {server.admin_token}"})
+        assert deleted.status_code == 204, deleted.text
+
+
+def test_submit_uploads_several_files_and_waits_for_all(server, pipeline, tmp_path):
+    bad = tmp_path / "negative-speed.csv"  # accepted on upload, rejected when processed
+    bad.write_text("time_step,id,x,speed\n0.0,human_0,10.0,-1.0\n")
+    files = [server.seeded.files / "smooth.parquet", server.seeded.files / "upload.csv"]
+    result = CliRunner().invoke(app, ["submit", *map(str, files), "--url", server.url, "--token",
+                                      server.submit_token, "--scenario", SCENARIO, "--controller", "cli_many",
+                                      "--wait"])
+    assert result.exit_code == 0, result.output
+    run_ids = result.stdout.split()
+    assert len(run_ids) == 2 and len(set(run_ids)) == 2
+    try:
+        records = [pipeline.get_run(r) for r in run_ids]
+        assert [r.status for r in records] == ["done", "done"]
+        assert [r.metadata.filename for r in records] == ["smooth.parquet", "upload.csv"]
+        assert all(r.metadata.controller == "cli_many" and r.metadata.seed is None for r in records)
+
+        waited = CliRunner().invoke(app, ["submit", str(files[0]), str(bad), "--url", server.url, "--token",
+                                          server.submit_token, "--scenario", SCENARIO, "--controller", "cli_bad",
+                                          "--wait"])
+        assert waited.exit_code == 2, waited.output
+        more = waited.stdout.split()
+        run_ids += more
+        assert len(more) == 2
+        assert f"not done: {more[1]} (negative-speed.csv: rejected)" in waited.stderr
+        assert more[0] not in waited.stderr.split("not done:")[1]
+    finally:
+        _delete(server, run_ids)
+
+
+def test_submit_takes_scenario_and_controller_from_the_files_provenance(server, pipeline, tmp_path):
+    # Needs the server to read the wavebench.run record (pipeline/provenance.py).
+    simulated = CliRunner().invoke(app, ["simulate", "ring-22-v1", "-c", "follower-stopper", "-p", "v_des=4",
+                                         "--duration", "360", "--seeds", "0-1", "-o", str(tmp_path / "fs.parquet")])
+    assert simulated.exit_code == 0, simulated.output
+    files = [tmp_path / "fs-seed0.parquet", tmp_path / "fs-seed1.parquet"]
+    result = CliRunner().invoke(app, ["submit", *map(str, files), "--url", server.url, "--token",
+                                      server.submit_token, "--wait"])
+    run_ids = result.stdout.split()
+    try:
+        assert result.exit_code == 0, result.output
+        assert len(run_ids) == 2
+        for seed, run_id in enumerate(run_ids):
+            m = pipeline.get_run(run_id).metadata
+            assert (m.scenario_id, m.controller, m.seed, m.engine) == ("ring-22-v1", "follower-stopper", seed, "numpy")
+            assert m.params["v_des"] == 4 and m.penetration == 0.05
+    finally:
+        _delete(server, run_ids)
+
+
+def test_submit_without_provenance_needs_scenario_and_controller(server, pipeline, tmp_path):
+    before = len(pipeline.list_runs())
+    simulated = CliRunner().invoke(app, ["simulate", "ring-22-v1", "--duration", "20", "-o",
+                                         str(tmp_path / "ring.parquet")])
+    assert simulated.exit_code == 0, simulated.output
+    plain = server.seeded.files / "upload.csv"
+    result = CliRunner().invoke(app, ["submit", str(tmp_path / "ring.parquet"), str(plain), "--url", server.url,
+                                      "--token", server.submit_token])
+    assert result.exit_code == 2, result.output
+    assert "upload.csv: the file has no wavebench.run provenance record" in result.stderr
+    assert "give --scenario and --controller" in result.stderr
+    assert "ring.parquet" not in result.stderr and result.stdout == ""
+    only = CliRunner().invoke(app, ["submit", str(plain), "--url", server.url, "--token", server.submit_token,
+                                    "--scenario", SCENARIO])
+    assert only.exit_code == 2 and "give --controller" in only.stderr, only.output
+    assert len(pipeline.list_runs()) == before  # nothing was uploaded
 
 def test_serve_runs_the_app_with_its_consumer(tmp_path, pick_port):
     port = pick_port()

@@ -16,7 +16,10 @@ def register(app: typer.Typer) -> None:
         data: Path = typer.Option(Path("data/demo"), "--data", help="Data directory, kept between demos."),
         host: str = typer.Option("127.0.0.1", help="Address to serve on."),
         port: int = typer.Option(8000, min=0, max=65535, help="TCP port (0 picks a free one)."),
-        seed: int = typer.Option(0, help="Random seed of the simulations."),
+        seeds: str | None = typer.Option(None, "--seeds",
+                                         help="Seeds of every run, e.g. 0-4 or 0,3,7 (default: 0-2)."),
+        workers: int | None = typer.Option(None, "--workers", min=1, max=64,
+                                           help="Simulations (and runs processed) side by side; default: every core."),
         duration: float | None = typer.Option(None, help="[s] simulated time (overrides --quick)."),
         serve: bool = typer.Option(True, "--serve/--no-serve", help="Keep serving after processing."),
         timeout: float = typer.Option(900.0, help="[s] longest wait for one run's processing."),
@@ -24,9 +27,10 @@ def register(app: typer.Typer) -> None:
         """Run the whole chain on the seed paper's I-210 scenario and serve the leaderboard.
 
         Simulates the uncontrolled baseline, FollowerStopper and IDM with relaxation (5 % CAVs),
-        uploads them over HTTP to the embedded service, waits for the pipeline, prints the
-        ranking and serves it on http://127.0.0.1:8000 until Ctrl-C. A second demo reuses the
-        simulations and runs already in the data directory.
+        each with three seeds, in worker processes; uploads each trajectory over HTTP to the
+        embedded service as soon as it is written, waits for the pipeline, prints the ranking and
+        serves it on http://127.0.0.1:8000 until Ctrl-C (--no-serve exits instead). A second demo
+        reuses the simulations and runs already in the data directory.
 
         Example: wavebench demo --quick
         """
@@ -34,7 +38,9 @@ def register(app: typer.Typer) -> None:
         from rich.table import Table
 
         from wavebench import demo as d
+        from wavebench.commands.simulate import parse_seeds
         from wavebench.core.scenarios import UnknownScenario, get_scenario
+        from wavebench.study.executors import LocalExecutor, default_workers
         from wavebench.web.app import create_app
         from wavebench.web.settings import WebSettings
 
@@ -44,27 +50,40 @@ def register(app: typer.Typer) -> None:
         except UnknownScenario as exc:
             console.print(f"[red]error:[/] {exc.message}")
             raise typer.Exit(2) from None
+        try:
+            chosen_seeds = parse_seeds(seeds) if seeds is not None else list(d.DEMO_SEEDS)
+        except ValueError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--seeds") from None
+        n = workers or default_workers()
         total = d.demo_duration(scenario, quick, duration)
         data.mkdir(parents=True, exist_ok=True)
-        console.print(f"[bold]wavebench demo[/] on {scenario}: {total:g} s simulated, data in {data}")
-        files = d.simulate_runs(scenario, data / "simulations", total, seed, console.print)
+        wanted = d.trajectories(scenario, data / "simulations", total, chosen_seeds)
+        console.print(f"[bold]wavebench demo[/] on {scenario}: {len(d.DEMO_RUNS)} runs x {len(chosen_seeds)} seeds, "
+                      f"{total:g} s simulated each, {n} at a time, data in {data}")
 
-        app = create_app(WebSettings(data_dir=data, run_consumer=True))
+        # Our own consumers, one run each at a time, instead of the embedded one (d.Consumers).
+        app = create_app(WebSettings(data_dir=data, run_consumer=False))
         server = d.BackgroundServer(app, host, port)
         try:
             url = server.start()
         except RuntimeError as exc:
             console.print(f"[red]error:[/] {exc}")
             raise typer.Exit(1) from None
+        consumers = d.Consumers(app.state.pipeline, n)
+        consumers.start()
         try:
             token = d.demo_token(data)
-            d.submit_runs(scenario, url, token, app.state.pipeline, files, total, seed, console.print, timeout)
+            with contextlib.ExitStack() as stack:
+                executor = stack.enter_context(LocalExecutor(n)) if n > 1 else None
+                ready = d.simulate_runs(scenario, wanted, total, console.print, executor)
+                d.submit_runs(scenario, url, token, app.state.pipeline, ready, total, console.print, timeout,
+                              baseline_seed=chosen_seeds[0])
             rows = app.state.pipeline.leaderboard(scenario)
             table = Table(title=f"Leaderboard {scenario} (fleet-mix-v1)")
-            for col in ("rank", "controller", "fleet mpg", "vs baseline %", "throughput veh/h", "speed m/s"):
+            for col in ("rank", "controller", "seed", "fleet mpg", "vs baseline %", "throughput veh/h", "speed m/s"):
                 table.add_column(col, no_wrap=col == "controller")
             for r in rows:
-                table.add_row(str(r.get("rank", "")), str(r.get("controller")),
+                table.add_row(str(r.get("rank", "")), str(r.get("controller")), _fmt(r.get("seed"), 0),
                               _fmt(r.get("fuel_economy_mpg")), _fmt(r.get("fuel_saved_pct")),
                               _fmt(r.get("throughput_veh_per_hour"), 0), _fmt(r.get("avg_speed_m_per_s")))
             console.print(table)
@@ -77,6 +96,7 @@ def register(app: typer.Typer) -> None:
             console.print(f"[red]error:[/] {exc}")
             raise typer.Exit(1) from None
         finally:
+            consumers.stop()  # before the server, whose shutdown closes the pipeline
             server.stop()
 
 

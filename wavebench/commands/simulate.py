@@ -1,14 +1,56 @@
-"""`wavebench simulate`: run a scenario and write its trajectory file."""
+"""`wavebench simulate`: run a scenario, for one seed or several, and write its trajectory files."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import typer
 
 from wavebench.options import parse_param_pairs
 
 ENGINES = ("numpy", "sumo")
+
+#: Most seeds one ``--seeds`` may name: a slip such as ``0-99999`` should not start a day of simulating.
+MAX_SEEDS = 1000
+
+#: What ``--out`` may contain to place the seed in each file's name.
+SEED_FIELD = "{seed}"
+
+
+def parse_seeds(text: str) -> list[int]:
+    """Seeds from ``--seeds``: ``"0-4"`` is 0, 1, 2, 3, 4; ``"0,2,5"`` a list; both mix (``"0-2,7"``).
+
+    The order is kept and repeats are dropped.
+
+    Raises:
+        ValueError: an item that is not a seed (>= 0) or an increasing range ``A-B``, or too many seeds.
+    """
+    seeds: list[int] = []
+    for item in (part.strip() for part in text.split(",")):
+        first, dash, last = item.partition("-")
+        try:
+            lo = int(first)
+            hi = int(last) if dash else lo
+        except ValueError:
+            raise ValueError(f"{item!r} is not a seed or a range of seeds such as 0-4") from None
+        if lo < 0 or hi < lo:
+            raise ValueError(f"{item!r}: seeds are whole numbers >= 0 and a range A-B needs A <= B")
+        if hi - lo + len(seeds) >= MAX_SEEDS:
+            raise ValueError(f"{text!r} names more than {MAX_SEEDS} seeds")
+        seeds += [s for s in range(lo, hi + 1) if s not in seeds]
+    return seeds
+
+
+def seed_path(out: Path, seed: int, several: bool) -> Path:
+    """The trajectory file of one seed.
+
+    ``{seed}`` in ``out`` is replaced by the seed; otherwise, with several seeds, the seed goes
+    before the extension (``runs/fs.parquet`` -> ``runs/fs-seed3.parquet``); one seed writes ``out``.
+    """
+    if SEED_FIELD in str(out):
+        return Path(str(out).replace(SEED_FIELD, str(seed)))
+    return out.with_name(f"{out.stem}-seed{seed}{out.suffix}") if several else out
 
 
 def register(app: typer.Typer) -> None:
@@ -17,7 +59,10 @@ def register(app: typer.Typer) -> None:
     @app.command("simulate")
     def simulate(
         scenario: str = typer.Argument(..., help="Scenario id, e.g. ring-22-v1, highway-1lane-v1, i210-5lane-v1."),
-        out: Path = typer.Option(..., "--out", "-o", help="Trajectory file to write (.parquet or .csv)."),
+        out: Path = typer.Option(..., "--out", "-o",
+                                 help="Trajectory file to write (.parquet or .csv). With several seeds each "
+                                      "file is named by its seed: runs/fs.parquet -> runs/fs-seed0.parquet, ..., "
+                                      "or put {seed} where the seed goes (runs/{seed}/fs.parquet)."),
         engine: str = typer.Option("numpy", "--engine", help="numpy (built-in) or sumo (needs wavebench[sumo])."),
         controller: str | None = typer.Option(None, "--controller", "-c",
                                               help="CAV controller; omit for the all-human baseline."),
@@ -27,14 +72,23 @@ def register(app: typer.Typer) -> None:
             help="Override K=V (repeatable): controller (v_des=5), human model (human.T=1.2), "
                  "lane changes (lc.politeness=0.3), fail-safe (failsafe.max_decel=6), engine (engine.noise_std=0.2).",
         ),
-        seed: int = typer.Option(0, "--seed", help="Random seed; the same seed gives the same file."),
+        seed: int | None = typer.Option(None, "--seed", min=0,
+                                        help="Random seed (default 0); the same seed gives the same file."),
+        seeds: str | None = typer.Option(None, "--seeds",
+                                         help="Several seeds, one run and file each: 0-4, or 0,2,5."),
+        workers: int = typer.Option(1, "--workers", min=1, max=64,
+                                    help="Runs side by side in separate processes (with several seeds)."),
         duration: float | None = typer.Option(None, "--duration", help="[s] simulated time; default warm-up + horizon."),
         plugin: list[str] = typer.Option([], "--plugin", help="Python file or module registering controllers."),
     ) -> None:
-        """Simulate SCENARIO and stream its trajectory, in the contract schema, to --out."""
-        from rich.console import Console
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        """Simulate SCENARIO and stream its trajectory, in the contract schema, to --out.
 
+        Prints one line per run. Examples:
+
+          wavebench simulate ring-22-v1 -c follower-stopper -p v_des=4 -o fs.parquet
+
+          wavebench simulate i210-5lane-v1 --seeds 0-4 --workers 2 -o runs/baseline.parquet
+        """
         from wavebench.core.errors import WavebenchError
         from wavebench.core.scenarios import UnknownScenario, get_scenario
         from wavebench.sim.controllers import CONTROLLERS, load_plugin
@@ -46,10 +100,18 @@ def register(app: typer.Typer) -> None:
             chosen = get_scenario(scenario)
         except UnknownScenario as exc:
             raise typer.BadParameter(exc.message, param_hint="SCENARIO") from None
+        if seed is not None and seeds is not None:
+            raise typer.BadParameter("give either --seed or --seeds, not both", param_hint="--seeds")
         try:
-            trajectory_format(out)
+            chosen_seeds = parse_seeds(seeds) if seeds is not None else [0 if seed is None else seed]
         except ValueError as exc:
-            raise typer.BadParameter(str(exc), param_hint="--out") from None
+            raise typer.BadParameter(str(exc), param_hint="--seeds") from None
+        outs = {s: seed_path(out, s, len(chosen_seeds) > 1) for s in chosen_seeds}
+        for path in outs.values():
+            try:
+                trajectory_format(path)
+            except ValueError as exc:
+                raise typer.BadParameter(str(exc), param_hint="--out") from None
         overrides = parse_param_pairs(param)
         try:
             for item in plugin:
@@ -60,30 +122,93 @@ def register(app: typer.Typer) -> None:
             raise typer.BadParameter(f"unknown controller {controller!r}; known: {', '.join(sorted(CONTROLLERS))}",
                                      param_hint="--controller")
 
-        console = Console(stderr=True)
-        columns = (TextColumn(f"{scenario} [{engine}]"), BarColumn(), TextColumn("{task.completed:.0f}/{task.total:.0f} s"),
-                   TimeElapsedColumn(), TimeRemainingColumn())
+        jobs = [(tuple(plugin), engine, scenario, controller, penetration, overrides, s, duration, outs[s])
+                for s in chosen_seeds]
+        label = f"{scenario} [{engine}] controller={controller or 'none (baseline)'}"
+        total_s = duration if duration is not None else chosen.duration
+        if workers > 1 and len(jobs) > 1:
+            results = _in_processes(jobs, workers, label)
+        else:
+            results = _in_turn(jobs, label, total_s)
+        for kind, value in results:
+            if kind == "bad":
+                raise typer.BadParameter(value)
+            if kind == "error":
+                typer.echo(f"error: {value}", err=True)
+                raise typer.Exit(1)
+            typer.echo(_summary(value, label))
+
+
+def _summary(info: Any, label: str) -> str:
+    wall = float(info.wall_s)
+    rate = info.vehicle_updates / wall if wall > 0 else float("inf")
+    return (f"{label} seed={info.seed}: {info.vehicles} vehicles, {info.rows} rows, {wall:.2f} s wall, "
+            f"{rate:,.0f} vehicle-updates/s -> {info.out}")
+
+
+def _in_turn(jobs: list[tuple], label: str, total_s: float):
+    """Run the jobs one after the other in this process, each with a progress bar; yields outcomes."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    console = Console(stderr=True)
+    for job in jobs:
+        seed = job[6]
+        columns = (TextColumn(f"{label} seed={seed}"), BarColumn(),
+                   TextColumn("{task.completed:.0f}/{task.total:.0f} s"), TimeElapsedColumn(), TimeRemainingColumn())
         with Progress(*columns, console=console, transient=True) as bar:
-            total_s = duration if duration is not None else chosen.duration
             task = bar.add_task("simulate", total=total_s)
 
-            def progress(done: float, total: float) -> None:
+            def progress(done: float, total: float, task=task, bar=bar) -> None:
                 bar.update(task, completed=done, total=total)
 
-            try:
-                info = _run(engine, scenario, controller, penetration, overrides, seed, duration, out, progress)
-            except WavebenchError as exc:
-                console.print(f"[red]error:[/red] {exc.message}")
-                raise typer.Exit(1) from None
-            except (KeyError, ValueError) as exc:
-                raise typer.BadParameter(str(exc).strip("'\"")) from None
+            outcome = run_job(*job, progress=progress)
+        yield outcome
+        if outcome[0] != "ok":
+            return
 
-        updates, wall = info.vehicle_updates, float(info.wall_s)
-        rate = updates / wall if wall > 0 else float("inf")
-        typer.echo(
-            f"{scenario} [{engine}] controller={controller or 'none (baseline)'} seed={seed}: "
-            f"{info.vehicles} vehicles, {info.rows} rows, {wall:.2f} s wall, {rate:,.0f} vehicle-updates/s -> {out}"
-        )
+
+def _in_processes(jobs: list[tuple], workers: int, label: str):
+    """Run the jobs in a pool of ``workers`` processes; yields outcomes as runs finish.
+
+    No live progress bar: the runs' lines go to stdout as they finish, which a bar on the same
+    terminal would have to capture.
+    """
+    from wavebench.study.executors import LocalExecutor
+
+    typer.echo(f"{label}: {len(jobs)} runs, {min(workers, len(jobs))} at a time...", err=True)
+    with LocalExecutor(workers) as pool:
+        for _, outcome in pool.run(run_job, jobs):
+            yield outcome
+            if outcome[0] != "ok":
+                return
+
+
+#: Plugins already imported by this process (a pool's worker runs several jobs).
+_LOADED_PLUGINS: set[str] = set()
+
+
+def run_job(plugins: tuple[str, ...], engine: str, scenario: str, controller: str | None, penetration: float,
+            overrides: dict[str, str], seed: int, duration: float | None, out: Path,
+            progress=None) -> tuple[str, Any]:
+    """One run, in this process or a pool's: ``("ok", RunInfo)``, or ``("bad" | "error", message)``.
+
+    Outcomes rather than exceptions cross the process boundary, so a failed seed is reported with
+    its message and the command's exit status stays that of a single run.
+    """
+    from wavebench.core.errors import WavebenchError
+    from wavebench.sim.controllers import load_plugin
+
+    try:
+        for item in plugins:
+            if item not in _LOADED_PLUGINS:  # a spawned worker has none of the parent's plugins
+                load_plugin(item)
+                _LOADED_PLUGINS.add(item)
+        return "ok", _run(engine, scenario, controller, penetration, overrides, seed, duration, out, progress)
+    except WavebenchError as exc:
+        return "error", f"seed {seed}: {exc.message}"
+    except (KeyError, ValueError) as exc:
+        return "bad", f"seed {seed}: " + str(exc).strip("'\"")
 
 
 def _run(engine, scenario, controller, penetration, overrides, seed, duration, out, progress):

@@ -71,7 +71,11 @@ def paper(
                                      "(default WAVEBENCH_DATA_DIR)."),
     url: str | None = typer.Option(None, "--url", help="Submit to this server instead, e.g. http://127.0.0.1:8000."),
     token: str | None = typer.Option(None, "--token", envvar="WAVEBENCH_TOKEN", help="API token for --url."),
-    seed: int = typer.Option(0, "--seed", help="Random seed shared by every run."),
+    seed: int | None = typer.Option(None, "--seed", min=0, help="Random seed shared by every run (default 0)."),
+    seeds: str | None = typer.Option(None, "--seeds", help="Several seeds, e.g. 0,1,2 or 0-4: every run, the "
+                                     "baseline too, once per seed; entries.csv, the figure and the summary "
+                                     "then give 95 % intervals over seeds."),
+    engine: str = typer.Option("numpy", "--engine", help="numpy (built-in) or sumo (needs wavebench[sumo])."),
     timeout: float = typer.Option(3600.0, "--timeout", min=1.0, help="\\[s] longest wait for one run's KPIs."),
     keep_trajectories: bool = typer.Option(False, "--keep-trajectories",
                                            help="Keep trajectory files in --out after processing."),
@@ -79,11 +83,15 @@ def paper(
 ) -> None:
     """Reproduce the seed paper's Figure 3: FollowerStopper and IDM+R over v_des and penetration.
 
-    Every run is simulated (in parallel), submitted through the pipeline, processed, and compared with the uncontrolled baseline; OUT gets figure.png, figure.html, table.csv and summary.md. Finished runs are recorded in OUT/manifest.json and not redone. See docs/study.md.
+    Every run is simulated (in parallel), submitted through the pipeline, processed, and compared with the uncontrolled baseline of its seed; OUT gets figure.png, figure.html, table.csv (one row per run), entries.csv (one row per configuration, with intervals over seeds) and summary.md. Finished runs are recorded in OUT/manifest.json and not redone. See docs/study.md.
 
     Examples:
 
       wavebench study paper --quick --data wavebench-data
+
+      wavebench study paper --seeds 0-2 --workers 2 --data wavebench-data --out study-3seeds
+
+      wavebench study paper --engine sumo --seeds 0,1,2 --data wavebench-data --out study-sumo
 
       wavebench study paper --url http://127.0.0.1:8000 --token $TOKEN --workers 8
 
@@ -96,17 +104,27 @@ def paper(
     from wavebench.core.scenarios import UnknownScenario
     from wavebench.study.executors import make_executor
     from wavebench.study.paper import run_paper_study
-    from wavebench.study.plan import paper_plan, resolve_duration
+    from wavebench.study.plan import ENGINES, paper_plan, parse_seeds, resolve_duration
     from wavebench.study.targets import make_target
 
     started = time.perf_counter()
     console = Console(stderr=True)
+    if engine not in ENGINES:
+        raise typer.BadParameter(f"unknown engine {engine!r}; use one of {', '.join(ENGINES)}", param_hint="--engine")
+    if engine == "sumo":
+        from wavebench.sim import sumo
+
+        if not sumo.available():
+            raise typer.BadParameter(f"the SUMO backend is not installed: {sumo.INSTALL_HINT}", param_hint="--engine")
+    if seed is not None and seeds is not None:
+        raise typer.BadParameter("give either --seed N or --seeds LIST, not both", param_hint="--seeds")
     try:
+        run_seeds = parse_seeds(seeds) if seeds is not None else [0 if seed is None else seed]
         seconds = resolve_duration(scenario, duration, quick)
-        specs = paper_plan(scenario, duration=seconds, seed=seed,
+        specs = paper_plan(scenario, duration=seconds, seeds=run_seeds,
                            penetrations=parse_floats(penetrations, "--penetrations"),
                            v_des=parse_floats(v_des, "--v-des"), gammas=parse_floats(gammas, "--gammas"),
-                           follower_stopper=follower_stopper)
+                           follower_stopper=follower_stopper, engine=engine)
     except UnknownScenario as exc:
         raise typer.BadParameter(exc.message) from None
     except ValueError as exc:
@@ -120,13 +138,14 @@ def paper(
     except ValueError as exc:
         target.close()
         raise typer.BadParameter(str(exc), param_hint="--executor") from None
-    console.print(f"study paper on {scenario}: {len(specs)} runs of {seconds:g} s, executor {runner.name} "
-                  f"({runner.workers} workers), submitting to {target.id}")
+    seed_text = f"seed {run_seeds[0]}" if len(run_seeds) == 1 else f"{len(run_seeds)} seeds"
+    console.print(f"study paper on {scenario} ({engine}): {len(specs)} runs of {seconds:g} s ({seed_text}), "
+                  f"executor {runner.name} ({runner.workers} workers), submitting to {target.id}")
     columns = (TextColumn("{task.description:<11}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TextColumn("{task.fields[detail]}", style="dim"))
     try:
         with Progress(*columns, console=console, transient=False) as bar:
-                        result = run_paper_study(specs, executor=runner, target=target, out_dir=out, reporter=RichReporter(bar),
+            result = run_paper_study(specs, executor=runner, target=target, out_dir=out, reporter=RichReporter(bar),
                                      timeout_s=timeout, keep_trajectories=keep_trajectories)
     except (WavebenchError, TimeoutError) as exc:
         console.print(f"[red]error:[/red] {getattr(exc, 'message', exc)}")
@@ -137,10 +156,11 @@ def paper(
     wall = time.perf_counter() - started
     sweep = result.sweep
     report = {
-        "scenario": scenario, "runs": len(specs), "done": len(sweep.done), "failed": len(sweep.failed),
+        "scenario": scenario, "engine": engine, "seeds": run_seeds, "runs": len(specs),
+        "configurations": len(result.entries), "done": len(sweep.done), "failed": len(sweep.failed),
         "simulated": sweep.simulated, "submitted": sweep.submitted, "reused": sweep.reused,
         "wall_s": round(wall, 2), "files": {k: str(v) for k, v in result.files.items()},
-        "failures": [{"run": e.spec.label, "reasons": [r.get("message") for r in e.reasons]} for e in sweep.failed],
+        "failures": [{"run": e.spec.seed_label, "reasons": [r.get("message") for r in e.reasons]} for e in sweep.failed],
     }
     if as_json:
         typer.echo(json.dumps(report, indent=2))
@@ -152,6 +172,6 @@ def paper(
                   f"submitted, {sweep.reused} reused from the manifest); total wall time {wall:.1f} s")
     if sweep.failed:
         for e in sweep.failed:
-            console.print(f"[red]failed:[/red] {e.spec.label}: {e.reasons[0]['message'] if e.reasons else e.state}")
+            console.print(f"[red]failed:[/red] {e.spec.seed_label}: {e.reasons[0]['message'] if e.reasons else e.state}")
         raise typer.Exit(1)
 

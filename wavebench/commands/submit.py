@@ -1,72 +1,149 @@
-"""`wavebench submit`: upload a trajectory file to a leaderboard over HTTP and print its run id."""
+"""`wavebench submit`: upload trajectory files to a leaderboard over HTTP and print their run ids.
+
+Each file becomes its own run. A file that carries its provenance (the ``wavebench.run`` record,
+``docs/trajectory-format.md``) needs no metadata: the server reads scenario, controller,
+parameters, penetration, seed and engine from it, so only what the user types is sent and the
+server refuses a typed value that contradicts the file.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import typer
 
 
-def _query(scenario: str, controller: str, penetration: float | None, params: list[str], baseline: bool,
-           engine: str | None, notes: str | None, filename: str) -> list[tuple[str, str]]:
-    query = [("scenario_id", scenario), ("controller", controller), ("filename", filename)]
+def upload_query(*, filename: str, scenario: str | None = None, controller: str | None = None,
+                 penetration: float | None = None, seed: int | None = None, params: Sequence[str] = (),
+                 baseline: bool = False, engine: str | None = None, notes: str | None = None) -> list[tuple[str, str]]:
+    """The upload's metadata fields: only those given, so the server takes the rest from the file."""
+    query = [("filename", filename)]
+    query += [(name, value) for name, value in (("scenario_id", scenario), ("controller", controller),
+                                                ("engine", engine), ("notes", notes)) if value]
     if penetration is not None:
         query.append(("penetration", repr(penetration)))
+    if seed is not None:
+        query.append(("seed", str(seed)))
     query += [("param", p) for p in params]
     if baseline:
         query.append(("is_baseline", "true"))
-    if engine:
-        query.append(("engine", engine))
-    if notes:
-        query.append(("notes", notes))
     return query
+
+
+def missing_metadata(file: Path, scenario: str | None, controller: str | None) -> str | None:
+    """Why ``file`` cannot be submitted without ``--scenario``/``--controller``, or None when it can.
+
+    The file's provenance record must then carry what is missing (``scenario_id``; ``controller``,
+    which is null for the all-human baseline). Only the record is read, not the trajectory.
+    """
+    from wavebench.core import provenance
+
+    if scenario and controller:
+        return None
+    names = [name for name, value in (("scenario", scenario), ("controller", controller)) if not value]
+    missing = " and ".join(f"--{name}" for name in names)
+    try:
+        record = provenance.read(file)
+    except provenance.ProvenanceError as exc:
+        return f"{exc} (give {missing})"
+    except OSError as exc:
+        return f"{file}: not readable ({exc})"
+    if record is None:
+        return (f"{file}: the file has no {provenance.KEY} provenance record to take its {' and '.join(names)} "
+                f"from; give {missing}")
+    if not controller and "controller" not in record:
+        return f"{file}: its {provenance.KEY} record does not name the controller; give --controller"
+    return None
 
 
 def register(app: typer.Typer) -> None:
     @app.command()
     def submit(
-        file: Path = typer.Argument(..., exists=True, dir_okay=False, readable=True,
-                                    help="Trajectory: CSV, gzip CSV, Parquet or SUMO FCD."),
+        files: list[Path] = typer.Argument(..., exists=True, dir_okay=False, readable=True,
+                                           help="Trajectories: CSV, gzip CSV, Parquet or SUMO FCD; one run each."),
         url: str = typer.Option("http://127.0.0.1:8000", "--url", help="Leaderboard base URL."),
         token: str = typer.Option(..., "--token", envvar="WAVEBENCH_TOKEN", help="API token."),
-        scenario: str = typer.Option(..., "--scenario", help="Scenario id, e.g. i210-5lane-v1."),
-        controller: str = typer.Option(..., "--controller", help="Controller name, e.g. follower-stopper."),
+        scenario: str | None = typer.Option(None, "--scenario",
+                                            help="Scenario id, e.g. i210-5lane-v1; default: the file's provenance."),
+        controller: str | None = typer.Option(None, "--controller",
+                                              help="Controller name, e.g. follower-stopper; default: the file's "
+                                                   "provenance."),
         penetration: float | None = typer.Option(None, "--penetration", min=0.0, max=1.0,
-                                                 help="Share of automated vehicles, 0..1."),
+                                                 help="Share of automated vehicles, 0..1; default: the file's."),
         param: list[str] = typer.Option([], "--param", help="Controller parameter K=V (repeatable)."),
+        seed: int | None = typer.Option(None, "--seed", min=0, help="Random seed of the run; default: the file's."),
         baseline: bool = typer.Option(False, "--baseline", help="Submit as the scenario's baseline (admin)."),
-        engine: str | None = typer.Option(None, "--engine", help="Simulator that produced the file."),
+        engine: str | None = typer.Option(None, "--engine", help="Simulator that produced the file; default: the "
+                                                                 "file's."),
         notes: str | None = typer.Option(None, "--notes", help="Free text shown with the run."),
-        wait_: bool = typer.Option(False, "--wait", help="Wait until the run is processed."),
-        timeout: float = typer.Option(600.0, "--timeout", help="[s] longest wait with --wait."),
+        wait_: bool = typer.Option(False, "--wait", help="Wait until every run is processed."),
+        timeout: float = typer.Option(600.0, "--timeout", help="[s] longest wait for all runs with --wait."),
     ) -> None:
-        """Upload a run and print its id (and, with --wait, its final status)."""
+        """Upload runs and print their ids, one per line (and, with --wait, their final status).
+
+        Files written by `wavebench simulate` carry their provenance, so
+
+          wavebench submit runs/fs-seed*.parquet --token $TOKEN --wait
+
+        is enough; a file without provenance needs --scenario and --controller. The options apply
+        to every file. With --wait the exit status is 2 when a run did not end done.
+        """
+        import time
+
         for p in param:
             if "=" not in p:
                 raise typer.BadParameter(f"{p!r} is not K=V", param_hint="--param")
+        problems = [m for m in (missing_metadata(f, scenario, controller) for f in files) if m]
+        if problems:
+            for message in problems:
+                typer.echo(f"error: {message}", err=True)
+            raise typer.Exit(2)
         import httpx
 
         from wavebench.client import ApiError, Client, upload_with_progress
 
-        query = _query(scenario, controller, penetration, param, baseline, engine, notes, file.name)
         try:
             client = Client(url, token)
         except ValueError as exc:
             raise typer.BadParameter(str(exc), param_hint="--url") from None
+        accepted: list[tuple[Path, str]] = []
+        refused: list[Path] = []
         with client:
-            try:
-                accepted = upload_with_progress(client, file, query)
-                typer.echo(accepted["run_id"])
-                run = client.wait(accepted["run_id"], timeout) if wait_ else None
-            except ApiError as exc:
-                typer.echo(str(exc), err=True)
-                raise typer.Exit(1) from None
-            except httpx.TransportError as exc:
-                typer.echo(f"cannot reach {url}: {exc} (is `wavebench serve` running there?)", err=True)
-                raise typer.Exit(1) from None
-        if run is not None:
-            typer.echo(f"status: {run.get('status')}", err=True)
-            for reason in run.get("reasons", []):
-                typer.echo(f"  - {reason.get('message')}", err=True)
-            if run.get("status") != "done":
-                raise typer.Exit(2)
+            for file in files:
+                query = upload_query(filename=file.name, scenario=scenario, controller=controller,
+                                     penetration=penetration, seed=seed, params=param, baseline=baseline,
+                                     engine=engine, notes=notes)
+                try:
+                    run_id = upload_with_progress(client, file, query)["run_id"]
+                except ApiError as exc:
+                    typer.echo(f"{file}: {exc}" if len(files) > 1 else str(exc), err=True)
+                    refused.append(file)
+                    continue
+                except httpx.TransportError as exc:
+                    typer.echo(f"cannot reach {url}: {exc} (is `wavebench serve` running there?)", err=True)
+                    raise typer.Exit(1) from None
+                typer.echo(run_id)
+                accepted.append((file, run_id))
+            if not wait_:
+                if refused:
+                    raise typer.Exit(1)
+                return
+            deadline = time.monotonic() + timeout
+            unfinished: list[str] = []
+            for file, run_id in accepted:
+                try:
+                    run = client.wait(run_id, max(0.0, deadline - time.monotonic()))
+                except (ApiError, httpx.TransportError) as exc:
+                    run = {"status": f"unknown ({exc})"}
+                status = run.get("status")
+                typer.echo(f"{run_id} ({file.name}): {status}" if len(files) > 1 else f"status: {status}", err=True)
+                for reason in run.get("reasons", []):
+                    typer.echo(f"  - {reason.get('message')}", err=True)
+                if status != "done":
+                    unfinished.append(f"{run_id} ({file.name}: {status})")
+        if refused:
+            raise typer.Exit(1)
+        if unfinished:
+            typer.echo(f"not done: {', '.join(unfinished)}", err=True)
+            raise typer.Exit(2)

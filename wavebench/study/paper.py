@@ -1,4 +1,4 @@
-"""The seed paper's controller study end to end: sweep, table, figure, summary.
+"""The seed paper's controller study end to end: sweep, run table, entries, figure, summary.
 
 ``wavebench study paper`` is a thin shell around :func:`run_paper_study`; see ``docs/study.md``.
 """
@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from wavebench.study.entries import build_entries
 from wavebench.study.executors import Executor
 from wavebench.study.figure import write_html, write_png
 from wavebench.study.plan import RunSpec
@@ -20,7 +21,8 @@ from wavebench.study.table import build_table
 from wavebench.study.targets import Target
 
 #: Output file names inside ``--out``.
-OUTPUTS = {"png": "figure.png", "html": "figure.html", "csv": "table.csv", "summary": "summary.md"}
+OUTPUTS = {"png": "figure.png", "html": "figure.html", "csv": "table.csv", "entries": "entries.csv",
+           "summary": "summary.md"}
 
 
 @dataclass
@@ -29,29 +31,34 @@ class StudyResult:
 
     Attributes:
         sweep: what the sweep did (counts, failures, wall time).
-        table: the table behind the figure, one row per processed run.
-        files: output kind (``png``, ``html``, ``csv``, ``summary``, ``manifest``) -> path.
+        table: one row per processed run (``table.csv``).
+        entries: one row per configuration over its seeds, with intervals (``entries.csv``), the
+            figure's points.
+        files: output kind (``png``, ``html``, ``csv``, ``entries``, ``summary``, ``manifest``) -> path.
     """
 
     sweep: SweepResult
     table: pd.DataFrame
+    entries: pd.DataFrame = field(default_factory=pd.DataFrame)
     files: dict[str, Path] = field(default_factory=dict)
 
 
-def write_outputs(table: pd.DataFrame, out_dir: Path, scenario_id: str, failed=()) -> dict[str, Path]:
-    """Write the figure (PNG, HTML), the CSV and the summary into ``out_dir``."""
+def write_outputs(table: pd.DataFrame, entries: pd.DataFrame, out_dir: Path, scenario_id: str,
+                  failed=()) -> dict[str, Path]:
+    """Write the figure (PNG, HTML), the run and entries CSVs and the summary into ``out_dir``."""
     files = {kind: out_dir / name for kind, name in OUTPUTS.items()}
     table.to_csv(files["csv"], index=False)
-    write_png(table, files["png"], scenario_id)
-    write_html(table, files["html"], scenario_id)
-    write_summary(table, files["summary"], scenario_id, failed)
+    entries.to_csv(files["entries"], index=False)
+    write_png(entries, files["png"], scenario_id)
+    write_html(entries, files["html"], scenario_id)
+    write_summary(table, entries, files["summary"], scenario_id, failed)
     return files
 
 
 def run_paper_study(specs: Sequence[RunSpec], *, executor: Executor, target: Target, out_dir: Path,
                     reporter: Reporter | None = None, timeout_s: float = DEFAULT_TIMEOUT_S,
                     keep_trajectories: bool = False) -> StudyResult:
-    """Run the sweep ``specs`` (one scenario, one baseline) and write every output to ``out_dir``.
+    """Run the sweep ``specs`` (one scenario and engine, a baseline per seed) and write every output.
 
     Args:
         specs: from :func:`wavebench.study.plan.paper_plan`.
@@ -63,17 +70,21 @@ def run_paper_study(specs: Sequence[RunSpec], *, executor: Executor, target: Tar
         keep_trajectories: keep trajectory files after processing.
 
     Returns:
-        The sweep's counts, the table and the output files. Runs that failed are listed in
+        The sweep's counts, the run and entries tables and the output files. Runs that failed are listed in
         ``result.sweep.failed`` and in the summary; the outputs cover the rest.
     """
     scenarios = {s.scenario_id for s in specs}
     if len(scenarios) != 1:
         raise ValueError(f"a study covers one scenario, got {sorted(scenarios)}")
+    engines = {s.engine for s in specs}
+    if len(engines) != 1:
+        raise ValueError(f"a study covers one engine, got {sorted(engines)}")
     scenario_id = scenarios.pop()
     out_dir = Path(out_dir)
     sweep = run_sweep(specs, executor=executor, target=target, out_dir=out_dir, reporter=reporter,
                       timeout_s=timeout_s, keep_trajectories=keep_trajectories)
     table = build_table(sweep.done)
-    files = write_outputs(table, out_dir, scenario_id, sweep.failed)
+    entries = build_entries(table)
+    files = write_outputs(table, entries, out_dir, scenario_id, sweep.failed)
     files["manifest"] = out_dir / "manifest.json"
-    return StudyResult(sweep=sweep, table=table, files=files)
+    return StudyResult(sweep=sweep, table=table, entries=entries, files=files)

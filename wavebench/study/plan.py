@@ -2,7 +2,8 @@
 
 A run is identified by the hash of everything that determines its trajectory (scenario,
 controller, parameters, penetration, seed, simulated time, engine), so a study can tell a finished
-run from a new one without looking at any file: the manifest is keyed by this hash.
+run from a new one without looking at any file: the manifest is keyed by this hash. A study over
+several seeds runs every configuration, the baseline too, once per seed (:func:`parse_seeds`).
 
 Source of the sweep: the seed paper, section "Integration and Simulation Results" (Figure 3):
 FollowerStopper (Stern et al. 2018) and IDM with relaxation (Cui et al. 2017, gamma 0.5 and
@@ -26,7 +27,11 @@ IDM_RELAXATION = "idm-relaxation"
 #: Controller name recorded for the all-human baseline (the humans' car-following model).
 BASELINE_CONTROLLER = "idm"
 
-#: Engine that simulates the study's runs (part of the run's identity).
+#: Engines a study can simulate on (part of the run's identity): the built-in numpy engine, or
+#: SUMO through :func:`wavebench.sim.sumo.run` (needs ``wavebench[sumo]``).
+ENGINES: tuple[str, ...] = ("numpy", "sumo")
+
+#: Engine of a spec that names none.
 ENGINE = "numpy"
 
 #: The paper's grid.
@@ -49,6 +54,7 @@ class RunSpec:
         params: controller parameters as sorted ``(name, value)`` pairs [SI units].
         seed: random seed of the engine.
         duration: [s] simulated time, warm-up included.
+        engine: simulator of the run, one of :data:`ENGINES`.
     """
 
     scenario_id: str
@@ -57,6 +63,7 @@ class RunSpec:
     params: tuple[tuple[str, float], ...] = field(default_factory=tuple)
     seed: int = 0
     duration: float = 0.0
+    engine: str = ENGINE
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.penetration <= 1.0:
@@ -67,13 +74,16 @@ class RunSpec:
             raise ValueError(f"RunSpec.duration must be > 0 s, got {self.duration}")
         if list(self.params) != sorted(self.params):
             raise ValueError("RunSpec.params must be sorted by name (use RunSpec.make)")
+        if self.engine not in ENGINES:
+            raise ValueError(f"RunSpec.engine must be one of {', '.join(ENGINES)}, got {self.engine!r}")
 
     @classmethod
     def make(cls, scenario_id: str, controller: str | None, penetration: float = 0.0,
-             params: dict[str, float] | None = None, seed: int = 0, duration: float = 0.0) -> RunSpec:
+             params: dict[str, float] | None = None, seed: int = 0, duration: float = 0.0,
+             engine: str = ENGINE) -> RunSpec:
         """A spec with ``params`` given as a mapping (values converted to float)."""
         pairs = tuple(sorted((k, float(v)) for k, v in (params or {}).items()))
-        return cls(scenario_id, controller, float(penetration), pairs, int(seed), float(duration))
+        return cls(scenario_id, controller, float(penetration), pairs, int(seed), float(duration), engine)
 
     @property
     def is_baseline(self) -> bool:
@@ -81,8 +91,11 @@ class RunSpec:
 
     @property
     def key(self) -> str:
-        """Config hash: 16 hex digits of the SHA-256 of the canonical JSON of the run's identity."""
-        identity = {"engine": ENGINE, **asdict(self), "params": dict(self.params)}
+        """Config hash: 16 hex digits of the SHA-256 of the canonical JSON of the run's identity.
+
+        The engine was part of the identity before it was a field, so numpy runs keep their hashes.
+        """
+        identity = {**asdict(self), "params": dict(self.params)}
         text = json.dumps(identity, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -112,11 +125,21 @@ class RunSpec:
         return self.controller
 
     @property
+    def config(self) -> tuple:
+        """The run's configuration: everything but the seed (the entries table's grain)."""
+        return (self.scenario_id, self.controller, self.penetration, self.params, self.duration, self.engine)
+
+    @property
     def label(self) -> str:
         """Short human-readable description, e.g. ``FS v_des=5 at 10 %``."""
         if self.is_baseline:
             return "baseline (no CAVs)"
         return f"{self.variant} v_des={self.v_des:g} m/s at {100 * self.penetration:g} %"
+
+    @property
+    def seed_label(self) -> str:
+        """:attr:`label` with the seed, e.g. ``FS v_des=5 m/s at 10 %, seed 2``."""
+        return f"{self.label}, seed {self.seed}"
 
     def to_dict(self) -> dict:
         return {**asdict(self), "params": dict(self.params)}
@@ -124,7 +147,7 @@ class RunSpec:
     @classmethod
     def from_dict(cls, data: dict) -> RunSpec:
         return cls.make(data["scenario_id"], data["controller"], data["penetration"], data["params"],
-                        data["seed"], data["duration"])
+                        data["seed"], data["duration"], data.get("engine", ENGINE))
 
 
 def resolve_duration(scenario_id: str, duration: float | None, quick: bool) -> float:
@@ -153,19 +176,47 @@ def resolve_duration(scenario_id: str, duration: float | None, quick: bool) -> f
     return float(duration)
 
 
-def paper_plan(scenario_id: str, *, duration: float, seed: int = 0,
+def parse_seeds(text: str) -> list[int]:
+    """``"0,1,2"``, ``"0-4"`` or a mix (``"0-2,7"``) -> the seeds in the order given, each once.
+
+    Raises:
+        ValueError: an item that is not a seed (a non-negative integer) or a range that runs
+            backwards, or no seed at all.
+    """
+    seeds: list[int] = []
+    for item in (part.strip() for part in text.split(",")):
+        if not item:
+            continue
+        first, dash, last = item.partition("-")
+        try:
+            low, high = (int(first), int(last)) if dash else (int(item), int(item))
+        except ValueError:
+            raise ValueError(f"--seeds: expected seeds like 0,1,2 or 0-4, got {item!r}") from None
+        if low < 0 or high < low:
+            raise ValueError(f"--seeds: {item!r} is not a range of non-negative seeds")
+        seeds.extend(range(low, high + 1))
+    if not seeds:
+        raise ValueError(f"--seeds: no seed in {text!r}")
+    return list(dict.fromkeys(seeds))
+
+
+def paper_plan(scenario_id: str, *, duration: float, seed: int = 0, seeds: Sequence[int] | None = None,
                penetrations: Sequence[float] = PAPER_PENETRATIONS, v_des: Sequence[float] = PAPER_V_DES,
-               gammas: Sequence[float] = PAPER_GAMMAS, follower_stopper: bool = True) -> list[RunSpec]:
-    """The runs of the paper's Figure 3, baseline first.
+               gammas: Sequence[float] = PAPER_GAMMAS, follower_stopper: bool = True,
+               engine: str = ENGINE) -> list[RunSpec]:
+    """The runs of the paper's Figure 3, per seed the baseline first.
 
     Args:
         scenario_id: registered scenario id.
         duration: [s] simulated time of every run (see :func:`resolve_duration`).
         seed: random seed shared by every run, so runs differ only by their controller.
+        seeds: several seeds instead (:func:`parse_seeds`): every configuration, the baseline
+            too, is run once per seed, so each controlled run has a baseline of its own seed.
         penetrations: [-] CAV shares, each in (0, 1].
         v_des: [m/s] desired speeds, each > 0.
         gammas: [1/s] IDM+R gains, each > 0; empty for no IDM+R runs.
         follower_stopper: include the FollowerStopper runs.
+        engine: simulator of every run, one of :data:`ENGINES`.
 
     Raises:
         ValueError: an empty or out-of-range grid, naming the bad option.
@@ -179,12 +230,19 @@ def paper_plan(scenario_id: str, *, duration: float, seed: int = 0,
         raise ValueError(f"--gammas must be gains > 0 1/s, got {list(gammas)}")
     if not follower_stopper and not gammas:
         raise ValueError("the sweep has no controller runs: give --gammas or keep FollowerStopper")
-    specs = [RunSpec.make(scenario_id, None, 0.0, None, seed, duration)]
-    for p in dict.fromkeys(penetrations):
-        for v in dict.fromkeys(v_des):
-            if follower_stopper:
-                specs.append(RunSpec.make(scenario_id, FOLLOWER_STOPPER, p, {"v_des": v}, seed, duration))
-            for g in dict.fromkeys(gammas):
-                specs.append(RunSpec.make(scenario_id, IDM_RELAXATION, p, {"gamma": g, "v_des": v}, seed,
-                                          duration))
+    if engine not in ENGINES:
+        raise ValueError(f"--engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    seeds = [seed] if seeds is None else list(dict.fromkeys(int(s) for s in seeds))
+    if not seeds or any(s < 0 for s in seeds):
+        raise ValueError(f"--seeds must be non-negative integers, got {seeds}")
+    specs = []
+    for s in seeds:
+        specs.append(RunSpec.make(scenario_id, None, 0.0, None, s, duration, engine))
+        for p in dict.fromkeys(penetrations):
+            for v in dict.fromkeys(v_des):
+                if follower_stopper:
+                    specs.append(RunSpec.make(scenario_id, FOLLOWER_STOPPER, p, {"v_des": v}, s, duration, engine))
+                for g in dict.fromkeys(gammas):
+                    specs.append(RunSpec.make(scenario_id, IDM_RELAXATION, p, {"gamma": g, "v_des": v}, s,
+                                              duration, engine))
     return specs

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from wavebench.core.errors import WavebenchError
+from wavebench.sim import sumo
 from wavebench.sim.run import simulate
 from wavebench.study.executors import Executor
 from wavebench.study.manifest import Entry, Manifest
@@ -80,22 +81,29 @@ class SweepResult:
 
 
 def simulate_run(spec: RunSpec, path: str) -> dict[str, Any]:
-    """Simulate one run into ``path`` (runs in a worker process).
+    """Simulate one run into ``path`` on the spec's engine (runs in a worker process).
 
-    Errors are returned, not raised, so that one broken run does not stop the other workers
-    and the study can name it.
+    The numpy engine runs through :func:`wavebench.sim.run.simulate`, SUMO through
+    :func:`wavebench.sim.sumo.run`, each as ``wavebench simulate --engine`` calls it. Errors are
+    returned, not raised, so that one broken run does not stop the other workers and the study
+    can name it.
 
     Returns:
-        ``wall_s`` [s], ``rows``, ``vehicles``, ``cavs`` and ``vehicle_updates``; or ``error``.
+        ``wall_s`` [s], ``rows``, ``vehicles``, ``cavs``, ``vehicle_updates`` and ``collisions``;
+        or ``error``.
     """
 
     try:
-        info = simulate(spec.scenario_id, spec.controller, spec.penetration, spec.param_dict, seed=spec.seed,
-                        duration=spec.duration, out=path)
+        if spec.engine == "sumo":
+            info = sumo.run(spec.scenario_id, controller=spec.controller, penetration=spec.penetration,
+                            params=spec.param_dict, seed=spec.seed, duration=spec.duration, out=Path(path))
+        else:
+            info = simulate(spec.scenario_id, spec.controller, spec.penetration, spec.param_dict,
+                            seed=spec.seed, duration=spec.duration, out=path)
     except Exception as exc:  # reported back by name; the traceback helps whoever reads it
         return {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=5)}
     return {"wall_s": round(info.wall_s, 3), "rows": info.rows, "vehicles": info.vehicles, "cavs": info.cavs,
-            "vehicle_updates": info.vehicle_updates}
+            "vehicle_updates": info.vehicle_updates, "collisions": info.collisions}
 
 
 def trajectory_path(out_dir: Path, spec: RunSpec) -> Path:
@@ -129,7 +137,7 @@ class _Sweep:
                       is_baseline=is_baseline)
         self.manifest.put(entry)
         self.result.submitted += 1
-        self.reporter.advance("submit", spec.label)
+        self.reporter.advance("submit", spec.seed_label)
         return entry
 
     def wait(self, entry: Entry, timeout_s: float) -> Entry:
@@ -141,7 +149,7 @@ class _Sweep:
         self.manifest.put(entry)
         if entry.state == "done" and not self.keep:
             trajectory_path(self.out_dir, entry.spec).unlink(missing_ok=True)
-        self.reporter.advance("process", entry.spec.label)
+        self.reporter.advance("process", entry.spec.seed_label)
         return entry
 
 
@@ -205,7 +213,7 @@ def run_sweep(specs: Sequence[RunSpec], *, executor: Executor, target: Target, o
     for index, info in executor.run(simulate_run, jobs):
         spec = to_simulate[index]
         sweep.result.simulated += 1
-        reporter.advance("simulate", spec.label)
+        reporter.advance("simulate", spec.seed_label)
         if "error" in info:
             failed = Entry(spec=spec, state="failed", reasons=[{"message": info["error"],
                                                                "traceback": info.get("traceback")}])
@@ -213,7 +221,7 @@ def run_sweep(specs: Sequence[RunSpec], *, executor: Executor, target: Target, o
             sim_failed.append(failed)
             continue
         if not trajectory_path(out_dir, spec).exists():
-            raise StudyError(f"{spec.label}: the worker wrote {trajectory_path(out_dir, spec)}, which this "
+            raise StudyError(f"{spec.seed_label}: the worker wrote {trajectory_path(out_dir, spec)}, which this "
                              "machine cannot see; --out must be on a filesystem the workers share")
         manifest.put(Entry(spec=spec, state="simulated", sim=info))
         to_wait.append(sweep.submit(spec, info))

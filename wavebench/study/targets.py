@@ -21,7 +21,7 @@ from wavebench.core.errors import NotFound, WavebenchError
 from wavebench.pipeline.records import RunMetadata
 from wavebench.pipeline.service import create_pipeline
 from wavebench.pipeline.settings import load_settings
-from wavebench.study.plan import BASELINE_CONTROLLER, ENGINE, RunSpec
+from wavebench.study.plan import BASELINE_CONTROLLER, RunSpec
 from wavebench.web.paths import API_PREFIX
 
 
@@ -63,18 +63,22 @@ class Target(Protocol):
 
 
 def metadata_fields(spec: RunSpec, is_baseline: bool) -> dict[str, Any]:
-    """The run's metadata as the pipeline's :class:`~wavebench.pipeline.service.RunMetadata` fields."""
+    """The run's metadata as the pipeline's :class:`~wavebench.pipeline.service.RunMetadata` fields.
+
+    A SUMO run declares no engine version: its trajectory's ``wavebench.run`` record carries
+    SUMO's own (``SUMO 1.28.0``), which the pipeline takes, and declaring ours would contradict it.
+    """
 
     return {
         "scenario_id": spec.scenario_id,
         "controller": spec.controller or BASELINE_CONTROLLER,
         "params": spec.param_dict,
         "penetration": spec.penetration,
-        "engine": ENGINE,
-        "engine_version": __version__,
+        "engine": spec.engine,
+        "engine_version": __version__ if spec.engine == "numpy" else "",
         "seed": spec.seed,
         "is_baseline": is_baseline,
-        "notes": f"wavebench study paper, run {spec.key}, {spec.duration:g} s simulated",
+        "notes": f"wavebench study paper, run {spec.key}, {spec.duration:g} s simulated on {spec.engine}",
     }
 
 
@@ -167,9 +171,10 @@ class HttpTarget:
         query: list[tuple[str, str]] = [
             ("scenario_id", fields["scenario_id"]), ("controller", fields["controller"]),
             ("penetration", repr(fields["penetration"])), ("engine", fields["engine"]),
-            ("engine_version", fields["engine_version"]), ("seed", str(fields["seed"])),
-            ("notes", fields["notes"]), ("filename", path.name),
+            ("seed", str(fields["seed"])), ("notes", fields["notes"]), ("filename", path.name),
         ]
+        if fields["engine_version"]:
+            query.append(("engine_version", fields["engine_version"]))
         query += [("param", f"{k}={v!r}") for k, v in fields["params"].items()]
         if is_baseline:
             query.append(("is_baseline", "true"))
