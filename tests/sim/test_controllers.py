@@ -253,7 +253,7 @@ def test_plugin_spec_and_environment(plugin_file, tmp_path):
     assert ctrl.accel(obs(np.inf, 0.0))[0] == pytest.approx(0.4 * 8.0)
     other = tmp_path / "other.py"
     other.write_text(
-        "from sim.controllers import register_function_controller\n"
+        "from wavebench.sim.controllers import register_function_controller\n"
         "@register_function_controller('env-const')\n"
         "def const(obs, params):\n    return 0.5\n"
     )

@@ -17,6 +17,7 @@ from conftest import SCENARIO
 from playwright.sync_api import expect, sync_playwright
 from test_api import record_run
 
+from wavebench.sim.run import simulate
 from wavebench.web.paths import API_PREFIX
 
 pytestmark = pytest.mark.browser
@@ -212,6 +213,27 @@ def test_submit_form_uploads_and_follows_the_run(page, server, pipeline):
     page.goto(f"/leaderboard/{SCENARIO}")
     entry = _entry_of(server, run_id)
     expect(page.locator(f'#leaderboard tr[data-entry="{entry}"]')).to_contain_text("browser_controller")
+
+
+def test_submit_form_reads_the_fields_from_the_file_and_shows_a_contradiction(page, server, pipeline, tmp_path):
+    path = tmp_path / "ring-fs-seed11.parquet"
+    simulate("ring-22-v1", "follower-stopper", 0.05, {"v_des": 5.0}, seed=11, duration=330.0, out=path)
+    page.goto("/submit")
+    page.fill("#token", server.submit_token)
+    page.fill("#penetration", "0.1")
+    page.set_input_files("#file", str(path))
+    page.click("#submit-button")
+    status = page.locator("#submit-status")
+    expect(status).to_have_attribute("data-status", "error")
+    expect(status).to_contain_text("penetration 0.1 was declared but the file's wavebench.run record says 0.05")
+    page.fill("#penetration", "")
+    page.click("#submit-button")
+    link = page.locator("#run-link")
+    expect(link).to_have_count(1)
+    run = pipeline.wait_until_processed(link.inner_text(), timeout_s=120)
+    assert (run.status, run.metadata.scenario_id, run.metadata.controller, run.metadata.seed) == (
+        "done", "ring-22-v1", "follower-stopper", 11)
+    expect(status).to_have_attribute("data-status", "done", timeout=60_000)
 
 
 def test_submit_form_shows_the_error_of_a_bad_token(page, server):

@@ -7,6 +7,11 @@ const statusBox = document.getElementById("submit-status");
 const POLL_MS = 1000;
 const POLL_LIMIT = 600;
 
+function problemText(p) {
+  const where = [p.file, p.row ? `row ${p.row}` : null, p.column ? `column ${p.column}` : null].filter(Boolean);
+  return where.length ? `${where.join(", ")}: ${p.message}` : p.message;
+}
+
 function upload(data, token) {
   return new Promise((resolve, reject) => {
     const xhr = new XMLHttpRequest();
@@ -20,7 +25,10 @@ function upload(data, token) {
       let body = null;
       try { body = JSON.parse(xhr.responseText); } catch { body = null; }
       if (xhr.status === 202) resolve(body);
-      else reject(new Error(body && body.error ? `${xhr.status}: ${body.error.message}` : `HTTP ${xhr.status}`));
+      else if (body && body.error) {
+        const problems = (body.error.problems || []).map(problemText);
+        reject(new Error([`${xhr.status}: ${body.error.message}`, ...problems].join("\n")));
+      } else reject(new Error(`HTTP ${xhr.status}`));
     });
     xhr.addEventListener("error", () => reject(new Error("the upload failed (network error)")));
     xhr.send(data);
@@ -33,7 +41,7 @@ async function follow(accepted) {
     statusBox.dataset.status = run.status;
     statusBox.innerHTML = `Run <a id="run-link" href="${accepted.run_url}">${escapeHTML(run.run_id)}</a>: ${escapeHTML(run.status)}`;
     if (run.status === "rejected" || run.status === "failed") {
-      statusBox.innerHTML += `<ul class="error">${run.reasons.map((r) => `<li>${escapeHTML(r)}</li>`).join("")}</ul>`;
+      statusBox.innerHTML += `<ul class="error">${run.reasons.map((r) => `<li>${escapeHTML(problemText(r))}</li>`).join("")}</ul>`;
       return;
     }
     if (run.status === "done") return;
@@ -46,6 +54,9 @@ form.addEventListener("submit", async (event) => {
   const data = new FormData(form);
   const token = data.get("token");
   data.delete("token");
+  for (const name of ["scenario_id", "controller", "params", "penetration", "notes"]) {
+    if (!String(data.get(name) || "").trim()) data.delete(name);  // left empty: read from the file
+  }
   progress.hidden = false;
   progress.value = 0;
   statusBox.textContent = "uploading…";
@@ -56,6 +67,6 @@ form.addEventListener("submit", async (event) => {
     await follow(accepted);
   } catch (error) {
     statusBox.dataset.status = "error";
-    statusBox.innerHTML = `<span class="error">${escapeHTML(error.message)}</span>`;
+    statusBox.innerHTML = `<span class="error">${escapeHTML(error.message).replaceAll("\n", "<br>")}</span>`;
   }
 });
