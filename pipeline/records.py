@@ -61,7 +61,8 @@ class RunMetadata(BaseModel):
         """What makes two runs the same experiment (their seeds aside): see :attr:`entry_id`.
 
         Scenario id and the hash of its definition, controller, canonical controller parameters,
-        requested penetration, engine and the other model settings. From the provenance record
+        requested penetration, engine, the other model settings and the simulated duration (a
+        shortened run measures less of the horizon). From the provenance record
         when the file has one; otherwise from the declared fields (the scenario as defined here).
         """
         record = self.provenance or {}
@@ -73,6 +74,7 @@ class RunMetadata(BaseModel):
             "penetration": round(float(self.penetration), 9),
             "engine": self.engine,
             "settings": record.get("settings"),
+            "duration": record.get("duration"),
         }
 
     @computed_field  # stored with the metadata, so the catalog can find an entry's runs
