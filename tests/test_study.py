@@ -118,18 +118,20 @@ def test_study_runs_end_to_end_over_http(server, http_study):
     assert len(_traces(html)) >= 2 and not _error_bars(html)
     assert not re.search(r"\[[+-]?\d", (out / "summary.md").read_text())  # no interval in brackets
 
-    # The server ranks the same runs; the study's baseline became the fresh server's baseline, so
-    # the leaderboard's improvements are the study table's.
+    # The server ranks the same runs as entries (one seed each); the study's baseline became the
+    # fresh server's baseline, so the leaderboard's changes are the study table's.
     board = httpx.get(f"{url}{API_PREFIX}/leaderboard/{SCENARIO}", timeout=30).json()
-    ranked = {row["run_id"]: row for row in board["rows"]}
-    assert set(table["run_id"]) <= set(ranked) | {board["baseline"]["run_id"]}
     assert board["baseline"]["run_id"] == table.loc[table["is_baseline"], "run_id"].item()
-    mpgs = [row["fuel_economy_mpg"] for row in board["rows"]]
+    ranked = {entry["run_ids"][0]: entry for entry in board["entries"] if entry["n"] == 1}
+    assert set(table["run_id"]) <= set(ranked)
+    mpgs = [entry["fuel_economy_mpg"]["value"] for entry in board["entries"]]
     assert mpgs == sorted(mpgs, reverse=True)
     for _, row in table[~table["is_baseline"]].iterrows():
-        assert ranked[row["run_id"]]["fuel_saved_pct"] == pytest.approx(row["fuel_saved_pct"], rel=1e-9)
-        assert bool(ranked[row["run_id"]]["inflow_drop"]) == row["inflow_drop"]  # null: no throughput on a ring
-        assert bool(ranked[row["run_id"]]["speed_drop"]) == row["speed_drop"]
+        entry = ranked[row["run_id"]]
+        for column in ("fuel_saved_pct", "mpg_change_pct", "speed_change_pct"):
+            assert entry[column]["value"] == pytest.approx(row[column], rel=1e-9), column
+        assert bool(entry["inflow_drop"]) == row["inflow_drop"]  # null: no throughput on a ring
+        assert bool(entry["speed_drop"]) == row["speed_drop"]
 
 
 def test_second_invocation_redoes_nothing(server, http_study):
@@ -166,16 +168,26 @@ def test_dask_executor_gives_the_local_table(http_study, tmp_path):
     assert len(local) == 2
     pd.testing.assert_frame_equal(dask_table, local, rtol=1e-9)
 
-    # A run recorded as simulated (its trajectory kept) is submitted again, not re-simulated.
+    # Kept trajectories pointed at another data directory are submitted there, not re-simulated.
+    moved = [a if a != str(tmp_path / "data") else str(tmp_path / "data2") for a in embedded]
+    result = _cli(*args, *moved)
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert (report["simulated"], report["submitted"], report["reused"], report["done"]) == (0, 2, 0, 2)
+    assert {e.target for e in Manifest.load(out).entries.values()} == {f"data:{(tmp_path / 'data2').resolve()}"}
+
+    # A run recorded as simulated whose seed the target already has (a submission the manifest
+    # never heard back from): the pipeline refuses the duplicate, the study names it and goes on.
     manifest = Manifest.load(out)
     fs = next(e for e in manifest.entries.values() if not e.spec.is_baseline)
     fs.state, fs.run_id, fs.target, fs.summary = "simulated", None, None, None
     manifest.put(fs)
-    result = _cli(*args, *embedded)
-    assert result.exit_code == 0, result.output
+    result = _cli(*args, *moved)
+    assert result.exit_code == 1
     report = json.loads(result.stdout)
-    assert (report["simulated"], report["submitted"], report["reused"], report["done"]) == (0, 1, 1, 2)
-    assert Manifest.load(out).get(fs.spec.key).state == "done"
+    assert (report["simulated"], report["reused"], report["done"], report["failed"]) == (0, 1, 1, 1)
+    assert "duplicate" in report["failures"][0]["reasons"][0]
+    assert "duplicate" in (out / "summary.md").read_text()
 
 
 def test_run_identity_and_the_paper_grid():

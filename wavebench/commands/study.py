@@ -112,6 +112,7 @@ def paper(
     if engine not in ENGINES:
         raise typer.BadParameter(f"unknown engine {engine!r}; use one of {', '.join(ENGINES)}", param_hint="--engine")
     if engine == "sumo":
+        # Only a SUMO study asks whether libsumo is there: say so before anything is simulated.
         from wavebench.sim import sumo
 
         if not sumo.available():

@@ -21,7 +21,7 @@ from wavebench.sim.run import simulate
 from wavebench.study.executors import Executor
 from wavebench.study.manifest import Entry, Manifest
 from wavebench.study.plan import RunSpec
-from wavebench.study.targets import FINAL, Target
+from wavebench.study.targets import FINAL, RunRefused, Target
 
 #: [s] default longest wait for one run's processing.
 DEFAULT_TIMEOUT_S = 3600.0
@@ -125,12 +125,23 @@ class _Sweep:
         self._baseline_free: dict[str, bool] = {}
 
     def submit(self, spec: RunSpec, sim: dict[str, Any]) -> Entry:
+        """Submit the run's trajectory; a run the target refuses is returned as ``failed``."""
         wants_baseline = False
         if spec.is_baseline:
             if spec.scenario_id not in self._baseline_free:
                 self._baseline_free[spec.scenario_id] = not self.target.has_baseline(spec.scenario_id)
             wants_baseline = self._baseline_free[spec.scenario_id]
-        run_id, is_baseline = self.target.submit(trajectory_path(self.out_dir, spec), spec, wants_baseline)
+        try:
+            run_id, is_baseline = self.target.submit(trajectory_path(self.out_dir, spec), spec, wants_baseline)
+        except RunRefused as exc:
+            # E.g. the target already has this seed of this configuration (a run of another
+            # duration, or a submission this manifest never heard back from): name it, go on.
+            entry = Entry(spec=spec, state="failed", target=self.target.id, sim=sim,
+                          reasons=[{"message": exc.message}])
+            self.manifest.put(entry)
+            self.reporter.advance("submit", spec.seed_label)
+            self.reporter.advance("process", spec.seed_label)
+            return entry
         if wants_baseline and not is_baseline:
             self.reporter.note("the token may not set baselines: the study's baseline was submitted as a plain run")
         entry = Entry(spec=spec, state="submitted", target=self.target.id, run_id=run_id, sim=sim,
@@ -206,8 +217,13 @@ def run_sweep(specs: Sequence[RunSpec], *, executor: Executor, target: Target, o
     reporter.start("submit", len(to_submit) + len(to_simulate))
     reporter.start("process", len(to_wait) + len(to_submit) + len(to_simulate))
 
+    refused: list[Entry] = []
+
+    def submitted(entry: Entry) -> None:
+        (to_wait if entry.state == "submitted" else refused).append(entry)
+
     for entry in to_submit:
-        to_wait.append(sweep.submit(entry.spec, entry.sim))
+        submitted(sweep.submit(entry.spec, entry.sim))
     sim_failed: list[Entry] = []
     jobs = [(spec, str(trajectory_path(out_dir, spec))) for spec in to_simulate]
     for index, info in executor.run(simulate_run, jobs):
@@ -224,11 +240,11 @@ def run_sweep(specs: Sequence[RunSpec], *, executor: Executor, target: Target, o
             raise StudyError(f"{spec.seed_label}: the worker wrote {trajectory_path(out_dir, spec)}, which this "
                              "machine cannot see; --out must be on a filesystem the workers share")
         manifest.put(Entry(spec=spec, state="simulated", sim=info))
-        to_wait.append(sweep.submit(spec, info))
+        submitted(sweep.submit(spec, info))
     for entry in to_wait:
         sweep.wait(entry, timeout_s)
 
-    by_key = {e.spec.key: e for e in [*reused, *to_wait, *sim_failed]}
+    by_key = {e.spec.key: e for e in [*reused, *to_wait, *sim_failed, *refused]}
     for spec in dict.fromkeys(specs):
         entry = by_key[spec.key]
         (sweep.result.done if entry.state == "done" else sweep.result.failed).append(entry)

@@ -17,7 +17,7 @@ from typing import Any, Protocol
 
 from wavebench import __version__
 from wavebench.client import FINAL, ApiError, Client
-from wavebench.core.errors import NotFound, WavebenchError
+from wavebench.core.errors import Conflict, InvalidInput, NotFound, WavebenchError
 from wavebench.pipeline.records import RunMetadata
 from wavebench.pipeline.service import create_pipeline
 from wavebench.pipeline.settings import load_settings
@@ -29,6 +29,17 @@ class TargetError(WavebenchError):
     """The target refused or lost a run; the message says which and why."""
 
     status, code = 502, "target_error"
+
+
+class RunRefused(TargetError):
+    """The target refused one run (e.g. a seed its entry already has, or metadata the file
+    contradicts); the study records it as failed and goes on with the others."""
+
+    status, code = 409, "run_refused"
+
+
+#: HTTP statuses of an upload that refuse that one run, not the study.
+REFUSED_STATUSES = frozenset({400, 409, 413, 422})
 
 
 @dataclass(frozen=True)
@@ -105,8 +116,11 @@ class PipelineTarget:
 
         metadata = RunMetadata(**metadata_fields(spec, is_baseline), submitter="wavebench-study",
                                filename=path.name)
-        with path.open("rb") as fh:
-            record = self.pipeline.submit(fh, metadata)
+        try:
+            with path.open("rb") as fh:
+                record = self.pipeline.submit(fh, metadata)
+        except (Conflict, InvalidInput) as exc:
+            raise RunRefused(exc.message) from None
         # Started on the first submission: a resumed study with nothing to do needs no consumer.
         self.pipeline.start_consumer()
         return record.run_id, is_baseline
@@ -183,6 +197,8 @@ class HttpTarget:
         except ApiError as exc:
             if exc.status == 403 and is_baseline:
                 return self.submit(path, spec, False)
+            if exc.status in REFUSED_STATUSES:
+                raise RunRefused(f"uploading {path.name}: {exc}") from None
             raise TargetError(f"uploading {path.name}: {exc}") from None
         return accepted["run_id"], is_baseline
 
