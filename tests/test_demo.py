@@ -58,8 +58,14 @@ def test_demo_ranks_its_runs_and_a_second_demo_reuses_them(tmp_path: Path) -> No
         assert [r["rank"] for r in rows] == list(range(1, len(rows) + 1))
         baseline = next(r for r in rows if r["is_baseline"])
         assert abs(baseline["fuel_saved_pct"]) < 1e-9
+        # the seeds of one configuration form one entry, as the printed table shows
+        entries = pipeline.entries(SCENARIO)["entries"]
+        assert len(entries) == len(DEMO_RUNS)
+        assert all(e["n"] == len(DEMO_SEEDS) and sorted(e["seeds"]) == sorted(DEMO_SEEDS) for e in entries)
+        assert sum(e["is_baseline"] for e in entries) == 1
     finally:
         pipeline.close()
+    assert "means over seeds" in first.stdout
 
     second = _demo(data)
     assert second.returncode == 0, second.stdout + second.stderr

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from wavebench.client import Client, upload_with_progress
 from wavebench.core.scenarios import get_scenario
+from wavebench.pipeline.worker import Worker
 from wavebench.sim.run import simulate
 from wavebench.web.auth import TokenStore
 
@@ -135,8 +136,6 @@ class Consumers:
     """
 
     def __init__(self, pipeline, n: int) -> None:
-        from wavebench.pipeline.worker import Worker
-
         self._worker = Worker(pipeline.queue, pipeline.deps, pipeline.settings)
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=self._loop, name=f"wavebench-demo-consumer-{i}", daemon=True)

@@ -90,7 +90,7 @@ def test_simulate_seeds_in_worker_processes_with_a_seed_field(tmp_path):
 
 def test_simulate_refuses_bad_seeds(tmp_path):
     out = str(tmp_path / "x.parquet")
-    for args, message in ((["--seeds", "3-1"], "A <= B"), (["--seeds", "a"], "not a seed"),
+    for args, message in ((["--seeds", "3-1"], "not a range of non-negative seeds"), (["--seeds", "a"], "expected seeds like 0,1,2 or 0-4"),
                           (["--seeds", "1", "--seed", "2"], "not both")):
         result = CliRunner().invoke(app, ["simulate", "ring-22-v1", "-o", out, *args])
         assert result.exit_code == 2 and message in result.output, result.output

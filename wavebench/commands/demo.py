@@ -34,16 +34,19 @@ def register(app: typer.Typer) -> None:
 
         Example: wavebench demo --quick
         """
+        import time
+
         from rich.console import Console
         from rich.table import Table
 
         from wavebench import demo as d
-        from wavebench.commands.simulate import parse_seeds
         from wavebench.core.scenarios import UnknownScenario, get_scenario
         from wavebench.study.executors import LocalExecutor, default_workers
+        from wavebench.study.plan import parse_seeds
         from wavebench.web.app import create_app
         from wavebench.web.settings import WebSettings
 
+        started = time.monotonic()
         console = Console()
         try:
             get_scenario(scenario)
@@ -78,16 +81,18 @@ def register(app: typer.Typer) -> None:
                 ready = d.simulate_runs(scenario, wanted, total, console.print, executor)
                 d.submit_runs(scenario, url, token, app.state.pipeline, ready, total, console.print, timeout,
                               baseline_seed=chosen_seeds[0])
-            rows = app.state.pipeline.leaderboard(scenario)
-            table = Table(title=f"Leaderboard {scenario} (fleet-mix-v1)")
-            for col in ("rank", "controller", "seed", "fleet mpg", "vs baseline %", "throughput veh/h", "speed m/s"):
-                table.add_column(col, no_wrap=col == "controller")
-            for r in rows:
-                table.add_row(str(r.get("rank", "")), str(r.get("controller")), _fmt(r.get("seed"), 0),
-                              _fmt(r.get("fuel_economy_mpg")), _fmt(r.get("fuel_saved_pct")),
-                              _fmt(r.get("throughput_veh_per_hour"), 0), _fmt(r.get("avg_speed_m_per_s")))
+            # One row per entry (a configuration over its seeds): means with 95 % intervals.
+            entries = app.state.pipeline.entries(scenario)["entries"]
+            table = Table(title=f"Leaderboard {scenario} (fleet-mix-v1), means over seeds [95 % interval]")
+            for col in ("rank", "controller", "seeds", "fleet mpg", "fuel saved %", "throughput veh/h", "speed m/s"):
+                table.add_column(col, no_wrap=col in ("rank", "controller"))
+            for e in entries:
+                table.add_row(str(e.get("band_label") or e.get("rank", "")), str(e.get("controller")), str(e.get("n")),
+                              _interval(e.get("fuel_economy_mpg")), _interval(e.get("fuel_saved_pct"), 1),
+                              _interval(e.get("throughput_veh_per_hour"), 0), _interval(e.get("avg_speed_m_per_s")))
             console.print(table)
-            console.print(f"[bold green]Leaderboard:[/] {url}/leaderboard/{scenario}")
+            console.print(f"[bold green]Leaderboard:[/] {url}/leaderboard/{scenario} "
+                          f"(ready {time.monotonic() - started:.0f} s after the demo started)")
             if serve:
                 console.print(f"Serving on {url} (Ctrl-C to stop)")
                 with contextlib.suppress(KeyboardInterrupt):
@@ -100,5 +105,11 @@ def register(app: typer.Typer) -> None:
             server.stop()
 
 
-def _fmt(value: object, digits: int = 2) -> str:
-    return "" if value is None else f"{float(value):.{digits}f}"
+def _interval(figure: dict | None, digits: int = 2) -> str:
+    """``mean [low, high]`` of an entry's figure (``{"value", "low", "high"}``); the mean alone with one seed."""
+    if not figure or figure.get("value") is None:
+        return ""
+    text = f"{figure['value']:.{digits}f}"
+    if figure.get("low") is not None and figure.get("high") is not None:
+        text += f" [{figure['low']:.{digits}f}, {figure['high']:.{digits}f}]"
+    return text

@@ -11,35 +11,8 @@ from wavebench.options import parse_param_pairs
 
 ENGINES = ("numpy", "sumo")
 
-#: Most seeds one ``--seeds`` may name: a slip such as ``0-99999`` should not start a day of simulating.
-MAX_SEEDS = 1000
-
 #: What ``--out`` may contain to place the seed in each file's name.
 SEED_FIELD = "{seed}"
-
-
-def parse_seeds(text: str) -> list[int]:
-    """Seeds from ``--seeds``: ``"0-4"`` is 0, 1, 2, 3, 4; ``"0,2,5"`` a list; both mix (``"0-2,7"``).
-
-    The order is kept and repeats are dropped.
-
-    Raises:
-        ValueError: an item that is not a seed (>= 0) or an increasing range ``A-B``, or too many seeds.
-    """
-    seeds: list[int] = []
-    for item in (part.strip() for part in text.split(",")):
-        first, dash, last = item.partition("-")
-        try:
-            lo = int(first)
-            hi = int(last) if dash else lo
-        except ValueError:
-            raise ValueError(f"{item!r} is not a seed or a range of seeds such as 0-4") from None
-        if lo < 0 or hi < lo:
-            raise ValueError(f"{item!r}: seeds are whole numbers >= 0 and a range A-B needs A <= B")
-        if hi - lo + len(seeds) >= MAX_SEEDS:
-            raise ValueError(f"{text!r} names more than {MAX_SEEDS} seeds")
-        seeds += [s for s in range(lo, hi + 1) if s not in seeds]
-    return seeds
 
 
 def seed_path(out: Path, seed: int, several: bool) -> Path:
@@ -93,6 +66,7 @@ def register(app: typer.Typer) -> None:
         from wavebench.core.scenarios import UnknownScenario, get_scenario
         from wavebench.sim.controllers import CONTROLLERS, load_plugin
         from wavebench.sim.trajectory import trajectory_format
+        from wavebench.study.plan import parse_seeds
 
         if engine not in ENGINES:
             raise typer.BadParameter(f"unknown engine {engine!r}; use numpy or sumo", param_hint="--engine")

@@ -176,12 +176,18 @@ def resolve_duration(scenario_id: str, duration: float | None, quick: bool) -> f
     return float(duration)
 
 
+#: Most seeds one ``--seeds`` may name (``0-999999999`` is a typo, not a plan).
+MAX_SEEDS = 1000
+
+
 def parse_seeds(text: str) -> list[int]:
     """``"0,1,2"``, ``"0-4"`` or a mix (``"0-2,7"``) -> the seeds in the order given, each once.
 
+    The one parser of ``--seeds`` (``simulate``, ``study paper``, ``demo``).
+
     Raises:
-        ValueError: an item that is not a seed (a non-negative integer) or a range that runs
-            backwards, or no seed at all.
+        ValueError: an item that is not a seed (a non-negative integer), a range that runs
+            backwards, more than :data:`MAX_SEEDS` seeds, or no seed at all.
     """
     seeds: list[int] = []
     for item in (part.strip() for part in text.split(",")):
@@ -194,6 +200,8 @@ def parse_seeds(text: str) -> list[int]:
             raise ValueError(f"--seeds: expected seeds like 0,1,2 or 0-4, got {item!r}") from None
         if low < 0 or high < low:
             raise ValueError(f"--seeds: {item!r} is not a range of non-negative seeds")
+        if high - low + len(seeds) >= MAX_SEEDS:
+            raise ValueError(f"--seeds: {text!r} names more than {MAX_SEEDS} seeds")
         seeds.extend(range(low, high + 1))
     if not seeds:
         raise ValueError(f"--seeds: no seed in {text!r}")
