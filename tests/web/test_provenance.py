@@ -15,6 +15,7 @@ import pytest
 from conftest import serving
 
 from wavebench.core import provenance
+from wavebench.core.scenarios import get_scenario
 from wavebench.pipeline.records import RunMetadata
 from wavebench.pipeline.service import create_pipeline
 from wavebench.sim import sumo
@@ -43,6 +44,9 @@ def files(tmp_path_factory):
     speed = table.column("speed").to_numpy() * 1.05
     edited = table.set_column(table.schema.get_field_index("speed"), "speed", [speed])
     pq.write_table(edited.replace_schema_metadata(table.schema.metadata), d / "edited-seed2.parquet")
+    # Simulated on another definition of the scenario: its record's scenario_hash differs.
+    record = dict(provenance.read(d / "fs-seed2.parquet"), scenario_hash="0123456789abcdef")
+    pq.write_table(table.replace_schema_metadata(provenance.parquet_metadata(record)), d / "other-def.parquet")
     # Provenance stripped: only the declared fields tell what it is.
     pq.write_table(table.replace_schema_metadata(None), d / "bare.parquet")
     return d
@@ -141,6 +145,14 @@ def test_a_declared_value_contradicting_the_file_is_refused_naming_both(site, fi
     assert mine, problems
     assert repr(value) in mine[0]["message"] and repr(recorded) in mine[0]["message"]
     assert mine[0]["file"] == "fs-seed1.parquet"
+
+
+def test_a_run_of_another_scenario_definition_is_refused(site, files):
+    client, _ = site
+    r = _upload(client, files / "other-def.parquet")
+    assert r.status_code == 400, r.text
+    problem = next(p for p in r.json()["error"]["problems"] if p["column"] == "scenario_hash")
+    assert "0123456789abcdef" in problem["message"] and provenance.scenario_hash(get_scenario(RING)) in problem["message"]
 
 
 def test_a_declared_param_contradicting_the_file_is_refused(site, files):
