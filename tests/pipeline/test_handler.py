@@ -6,6 +6,7 @@ SQLite/directory ones in a temporary data directory.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import subprocess
@@ -188,21 +189,23 @@ def test_failing_message_is_retried_then_dead_lettered_and_reprocess_recovers(pi
     assert pipeline.get_run(record.run_id).status == "done"
 
 
+def release_energy_version(pipeline, version: str) -> None:
+    """What a release with new energy coefficients looks like to the pipeline: a new version."""
+    real_compute = pipeline.deps.compute
+
+    def next_version(path, scenario, **kw):
+        result = real_compute(path, scenario, **kw)
+        return dataclasses.replace(result, energy_version=version, summary=result.summary | {"energy_version": version})
+
+    pipeline.deps.compute = next_version
+    pipeline.deps.energy_version = pipeline.catalog.energy_version = version
+
+
 def test_reprocess_after_an_energy_model_change(pipeline, ring_csv) -> None:
     record = submit(pipeline, ring_csv)
     pipeline.process_pending(60)
     before = pipeline.get_run(record.run_id)
-    real_compute = pipeline.deps.compute
-
-    def next_version(path, scenario, **kw):
-        import dataclasses
-
-        result = real_compute(path, scenario, **kw)
-        return dataclasses.replace(result, energy_version="pfm-v2", summary=result.summary | {"energy_version": "pfm-v2"})
-
-    # What a release with new energy coefficients looks like to the pipeline: a new version.
-    pipeline.deps.compute = next_version
-    pipeline.deps.energy_version = pipeline.catalog.energy_version = "pfm-v2"
+    release_energy_version(pipeline, "pfm-v2")
     assert pipeline.get_run(record.run_id).stale is True
     assert pipeline.leaderboard("ring-22-v1")[0]["stale"] is True
     assert pipeline.reprocess(all=True) == [record.run_id]
@@ -221,16 +224,7 @@ def test_reprocess_after_an_energy_model_change(pipeline, ring_csv) -> None:
 def test_stale_runs_are_never_ranked_and_are_reprocessed_in_the_background(pipeline, make_ring_csv) -> None:
     old = submit(pipeline, make_ring_csv("old.csv", seed=1, duration_s=330.0))
     pipeline.process_pending(60)
-    real_compute = pipeline.deps.compute
-
-    def next_version(path, scenario, **kw):
-        import dataclasses  # noqa: PLC0415 - this test only
-
-        result = real_compute(path, scenario, **kw)
-        return dataclasses.replace(result, energy_version="pfm-v2", summary=result.summary | {"energy_version": "pfm-v2"})
-
-    pipeline.deps.compute = next_version
-    pipeline.deps.energy_version = pipeline.catalog.energy_version = "pfm-v2"
+    release_energy_version(pipeline, "pfm-v2")
     fresh = submit(pipeline, make_ring_csv("new.csv", seed=2, duration_s=330.0))
     pipeline.process_pending(60)
     board = pipeline.entries("ring-22-v1")
