@@ -200,6 +200,9 @@ def _entry_model() -> type[BaseModel]:
         "distribution_id": (str, ...),
         "controller": (str, ...),
         "params": (dict[str, float | str], Field(default_factory=dict, description="controller parameters")),
+        "params_changed": (dict[str, float | str], Field(
+            default_factory=dict, description="the parameters that differ from the controller's defaults on this "
+                                              "server (all of them for a controller it does not know)")),
         "penetration": (float | None, Field(default=None, description="share of automated vehicles requested, 0..1")),
         "engine": (str | None, None),
         "is_baseline": (bool, Field(False, description="the entry of the scenario's baseline run")),
@@ -306,6 +309,8 @@ class EntryDetail(BaseModel):
     columns: list[ColumnView]
     controller: str
     params: dict[str, float | str] = Field(default_factory=dict)
+    params_changed: dict[str, float | str] = Field(default_factory=dict,
+                                                   description="the parameters that differ from the controller's defaults")
     penetration: float | None = Field(default=None, description="share of automated vehicles requested, 0..1")
     engine: str | None = None
     baseline_entry_id: str | None = None

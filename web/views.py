@@ -8,6 +8,7 @@ gets the count of its runs by reproduction state.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -18,6 +19,7 @@ from wavebench.pipeline.kpi_columns import COLUMNS
 from wavebench.pipeline.leaderboard import DROP_THRESHOLD_PCT
 from wavebench.pipeline.records import RunRecord
 from wavebench.pipeline.service import Pipeline
+from wavebench.sim.controllers import CONTROLLERS
 from wavebench.web.schemas import (
     FLAG_COLUMNS,
     INTERVAL_COLUMNS,
@@ -207,6 +209,28 @@ def _distributions(distribution_id: str) -> list[DistributionView]:
     return known
 
 
+def changed_params(controller: str, params: dict[str, Any]) -> dict[str, Any]:
+    """The parameters of a run that differ from its controller's defaults (its provenance lists
+    every parameter; a reader wants the ones that were set). All of them for an unknown controller
+    or a partial set typed by a submitter."""
+    cls = CONTROLLERS.get(controller)
+    if cls is None or not dataclasses.is_dataclass(cls.Params):
+        return dict(params)
+    defaults = {f.name: getattr(cls.Params(), f.name) for f in dataclasses.fields(cls.Params)}
+    if not set(defaults) <= set(params):
+        return dict(params)  # declared by hand (no provenance): what the submitter typed is what there is
+    out = {}
+    for name, value in params.items():
+        default = defaults.get(name)
+        if isinstance(value, (int, float)) and isinstance(default, (int, float)):
+            if math.isclose(float(value), float(default), rel_tol=1e-12, abs_tol=0.0):
+                continue
+        elif name in defaults and value == default:
+            continue
+        out[name] = value
+    return out
+
+
 def leaderboard(pipeline: Pipeline, scenario_id: str, distribution_id: str) -> Leaderboard:
     """The pipeline's ranked entries as the API answers them; raises NotFound.
 
@@ -220,7 +244,8 @@ def leaderboard(pipeline: Pipeline, scenario_id: str, distribution_id: str) -> L
     entries, rows = [], []
     for entry in ranked["entries"]:
         mine = [stored[rid] for rid in entry["run_ids"] if rid in stored]
-        entries.append(EntryView(**entry, reproduction=reproduction_summary([r.get("reproduction") for r in mine])))
+        entries.append(EntryView(**entry, params_changed=changed_params(entry["controller"], entry["params"]),
+                                 reproduction=reproduction_summary([r.get("reproduction") for r in mine])))
         rows.extend(RunKpiRow(**r) for r in mine)
     base = next((r for r in rows if r.is_baseline), None)
     awaiting = [AwaitingRun(**{k: r.get(k) for k in AwaitingRun.model_fields if k != "note"})
@@ -246,7 +271,8 @@ def entry(pipeline: Pipeline, entry_id: str, distribution_id: str = DEFAULT_DIST
     ranked_view = None
     if ranked is not None:
         outcomes = [by_id[rid].reproduction for rid in ranked["run_ids"] if rid in by_id]
-        ranked_view = EntryView(**ranked, reproduction=reproduction_summary(outcomes))
+        ranked_view = EntryView(**ranked, params_changed=changed_params(ranked["controller"], ranked["params"]),
+                                reproduction=reproduction_summary(outcomes))
     first = records[0].metadata
     runs = [EntryRun(run_id=r.run_id, seed=r.metadata.seed, status=r.status, stale=r.stale, is_baseline=r.is_baseline,
                      fuel_economy_mpg=_per_distribution(r.summary, "fuel_economy_mpg", distribution_id),
@@ -258,7 +284,8 @@ def entry(pipeline: Pipeline, entry_id: str, distribution_id: str = DEFAULT_DIST
     return EntryDetail(
         entry_id=entry_id, scenario_id=found["scenario_id"], scenario_title=get_scenario(found["scenario_id"]).title,
         distribution_id=distribution_id, distributions=known, drop_threshold_pct=DROP_THRESHOLD_PCT,
-        columns=list(ENTRY_COLUMNS), controller=first.controller, params=first.params, penetration=first.penetration,
+        columns=list(ENTRY_COLUMNS), controller=first.controller, params=first.params,
+        params_changed=changed_params(first.controller, first.params), penetration=first.penetration,
         engine=first.engine, baseline_entry_id=found["baseline_entry_id"], n_entries=found["n_entries"],
         ranked=ranked_view, reproduction=reproduction_summary([r.reproduction for r in records]),
         run_columns=list(RUN_COLUMNS), runs=runs)

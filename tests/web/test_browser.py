@@ -231,9 +231,12 @@ def test_submit_form_reads_the_fields_from_the_file_and_shows_a_contradiction(pa
     link = page.locator("#run-link")
     expect(link).to_have_count(1)
     run = pipeline.wait_until_processed(link.inner_text(), timeout_s=120)
-    assert (run.status, run.metadata.scenario_id, run.metadata.controller, run.metadata.seed) == (
-        "done", "ring-22-v1", "follower-stopper", 11)
-    expect(status).to_have_attribute("data-status", "done", timeout=60_000)
+    try:
+        assert (run.status, run.metadata.scenario_id, run.metadata.controller, run.metadata.seed) == (
+            "done", "ring-22-v1", "follower-stopper", 11)
+        expect(status).to_have_attribute("data-status", "done", timeout=60_000)
+    finally:  # the API tests rank ring-22-v1 runs of their own
+        pipeline.delete_run(run.run_id)
 
 
 def test_submit_form_shows_the_error_of_a_bad_token(page, server):

@@ -96,6 +96,9 @@ def test_fields_come_from_the_file_and_the_run_is_reproduced(site, files):
     assert run.summary["measured_penetration"] == pytest.approx(1 / 22)
     assert run.reproduction["state"] == "reproduced", run.reproduction
     assert run.reproduction["resimulated_mpg"] == pytest.approx(run.reproduction["submitted_mpg"], rel=1e-9)
+    entry = client.get(f"{API_PREFIX}/entries/{meta.entry_id}").json()
+    # The provenance lists every parameter; the page names those set away from the defaults.
+    assert entry["params"]["dx10"] == 4.5 and entry["params_changed"] == {}
 
 
 def test_csv_provenance_line_is_read(site, files):

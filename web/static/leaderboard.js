@@ -17,9 +17,15 @@ function entryLink(e, text) {
   return `<a class="entry-link" href="/entries/${encodeURIComponent(e.entry_id)}">${text}</a>`;
 }
 
+function shownParams(e) {
+  // The parameters set away from the controller's defaults; the entry page lists them all.
+  if (paramsText(e.params_changed)) return paramsText(e.params_changed);
+  return Object.keys(e.params || {}).length ? "default parameters" : "";
+}
+
 function controllerCell(e) {
   return entryLink(e, escapeHTML(e.controller)) +
-    `<div class="muted">${escapeHTML(paramsText(e.params))}</div>` +
+    `<div class="muted" title="${escapeHTML(paramsText(e.params))}">${escapeHTML(shownParams(e))}</div>` +
     (e.is_baseline ? ' <span class="badge">baseline</span>' : "");
 }
 
