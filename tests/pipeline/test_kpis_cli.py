@@ -11,6 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from wavebench.cli import app
+from wavebench.sim.run import simulate
 
 DT = 0.4
 
@@ -53,3 +54,14 @@ def test_unknown_scenario_and_bad_file_exit_non_zero_with_a_message(csv_run, tmp
     assert broken.exit_code != 0 and "bad.csv" in broken.stderr and "'x'" in broken.stderr
     missing = CliRunner().invoke(app, ["kpis", str(tmp_path / "nope.parquet")])
     assert missing.exit_code != 0 and "no such file" in missing.stderr
+
+
+def test_the_scenario_comes_from_the_file_when_not_given(tmp_path):
+    out = tmp_path / "ring.parquet"
+    simulate("ring-22-v1", duration=330.0, out=out)
+    from_file = CliRunner().invoke(app, ["kpis", str(out), "--json"])
+    given = CliRunner().invoke(app, ["kpis", str(out), "--json", "--scenario", "ring-22-v1"])
+    assert from_file.exit_code == 0 and given.exit_code == 0, from_file.output
+    a, b = json.loads(from_file.stdout), json.loads(given.stdout)
+    assert a["window"] == b["window"] and a["window"]["warmup_s"] == 300.0
+    assert a["fuel_economy_mpg"] == b["fuel_economy_mpg"]

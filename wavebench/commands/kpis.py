@@ -17,23 +17,31 @@ def register(app: typer.Typer) -> None:
         scenario: str | None = typer.Option(
             None, "--scenario", "-s",
             help="Scenario id (e.g. i210-5lane-v1): its warm-up, horizon and measured domain apply. "
-                 "Without it the whole run and road are measured."),
+                 "Without it, the scenario of the file's provenance record; for a file without one, the "
+                 "whole run and road are measured."),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON object (the summary) instead of a table."),
     ) -> None:
         """Compute every KPI of one run: fuel economy per vehicle distribution, throughput, speeds,
         safety, lane changes and more (docs/kpis.md)."""
+        from wavebench.core import provenance
         from wavebench.core.errors import WavebenchError
         from wavebench.core.scenarios import get_scenario
         from wavebench.pipeline.kpis import compute_kpis
 
-        try:
-            chosen = get_scenario(scenario) if scenario else None
-        except WavebenchError as exc:
-            typer.echo(f"error: {exc.message}", err=True)
-            raise typer.Exit(2) from None
         if not file.is_file():
             typer.echo(f"error: {file}: no such file", err=True)
             raise typer.Exit(2)
+        try:
+            if scenario is None:
+                record = provenance.read(file)
+                scenario = record.get("scenario_id") if record else None
+            chosen = get_scenario(scenario) if scenario else None
+        except provenance.ProvenanceError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from None
+        except WavebenchError as exc:
+            typer.echo(f"error: {exc.message}", err=True)
+            raise typer.Exit(2) from None
         try:
             with tempfile.TemporaryDirectory(prefix="wavebench-kpis-") as tmp:
                 parquet = _as_parquet(file, Path(tmp))
