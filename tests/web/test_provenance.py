@@ -16,9 +16,11 @@ from conftest import serving
 
 from wavebench.core import provenance
 from wavebench.core.scenarios import get_scenario
+from wavebench.pipeline import jobs, reproduce
 from wavebench.pipeline.records import RunMetadata
 from wavebench.pipeline.service import create_pipeline
 from wavebench.sim import sumo
+from wavebench.sim.controllers import CONTROLLERS, load_plugin
 from wavebench.sim.run import simulate
 from wavebench.web.app import create_app
 from wavebench.web.auth import TokenStore
@@ -215,3 +217,46 @@ def test_reproduction_can_be_turned_off(tmp_path, files):
 def _metadata_from(path):
     record = provenance.read(path)
     return RunMetadata(scenario_id=record["scenario_id"], controller=record["controller"], filename=path.name)
+
+
+PLUGIN = '''
+from dataclasses import dataclass
+
+import numpy as np
+
+from wavebench.sim.controllers import register_function_controller
+
+
+@dataclass(frozen=True)
+class GentleParams:
+    k: float = 0.3  # [1/s] gain on the speed difference
+
+
+@register_function_controller("gentle-repro", params=GentleParams)
+def gentle(obs, params):
+    return np.where(obs.has_leader, params.k * obs.dv, 0.0)
+'''
+
+
+def test_a_plugin_controller_is_reproduced_only_with_the_same_source(site, files, tmp_path):
+    client, pipe = site
+    plugin = tmp_path / "gentle_plugin.py"
+    plugin.write_text(PLUGIN)
+    load_plugin(str(plugin))
+    try:
+        out = tmp_path / "gentle-seed5.parquet"
+        simulate(RING, "gentle-repro", 0.05, {"k": 0.25}, seed=5, duration=DURATION, out=out)
+        assert provenance.read(out)["controller_source_hash"] == provenance.file_hash(plugin)
+        r = _upload(client, out)
+        assert r.status_code == 202, r.text
+        run = _reproduction(pipe, r.json()["run_id"])
+        assert run.reproduction["state"] == "reproduced", run.reproduction
+        # The server's copy of the controller changes: the same file is no longer checked.
+        plugin.write_text(PLUGIN + "# edited\n")
+        pipe.deps.states.set_reproduction(run.run_id, reproduce.pending())
+        pipe.deps.queue.send(jobs.Job(jobs.REPRODUCE, RING, run.run_id).body())
+        again = _reproduction(pipe, run.run_id)
+        assert again.reproduction["state"] == "not checked"
+        assert "other source code" in again.reproduction["message"]
+    finally:
+        CONTROLLERS.pop("gentle-repro", None)
