@@ -26,6 +26,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from wavebench.core.errors import WavebenchError
 from wavebench.core.scenarios import UnknownScenario, get_scenario
 from wavebench.core.version import VERSION
 from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
@@ -79,9 +80,16 @@ def why_not(record: dict[str, Any] | None) -> str | None:
     if missing:
         return f"its provenance lacks {', '.join(missing)}"
     try:
-        get_scenario(record["scenario_id"])
+        scenario = get_scenario(record["scenario_id"])
     except UnknownScenario:
         return f"scenario {record['scenario_id']!r} is not defined on this server"
+    duration = record["duration"]
+    # Bounded work: a record cannot ask the server for more than the scenario's own run.
+    if not (isinstance(duration, (int, float)) and 0 < duration <= scenario.duration + scenario.dt):
+        return (f"its duration {duration!r} s is not within the scenario's 0..{scenario.duration:g} s "
+                "(warm-up and horizon)")
+    if not isinstance(record["seed"], int) or isinstance(record["seed"], bool):
+        return f"its seed {record['seed']!r} is not an integer"
     engine, version = record["engine"], record["engine_version"]
     if engine == "numpy":
         if version != VERSION:
@@ -150,7 +158,13 @@ def reproduce_run(run_id: str, deps) -> dict[str, Any] | None:
         scenario = get_scenario(prov["scenario_id"])
         with tempfile.TemporaryDirectory(prefix="wavebench-reproduce-") as tmp:
             raw, parquet = Path(tmp, "resimulated.parquet"), Path(tmp, "trajectory.parquet")
-            resimulate(prov, raw)
+            try:
+                resimulate(prov, raw)
+            except (ValueError, KeyError, TypeError, WavebenchError) as exc:
+                # The record names settings this server's engine refuses: it cannot be run here.
+                result = outcome(NOT_CHECKED, f"not checked: its provenance cannot be simulated here ({exc})")
+                deps.states.set_reproduction(run_id, result)
+                return result
             deps.convert(raw, parquet, source_id=run_id, run_id=run_id)
             again = fleet_mpg(deps.compute(parquet, scenario).summary)
         tol = tolerance(prov["engine"])

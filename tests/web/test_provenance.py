@@ -49,6 +49,12 @@ def files(tmp_path_factory):
     # Simulated on another definition of the scenario: its record's scenario_hash differs.
     record = dict(provenance.read(d / "fs-seed2.parquet"), scenario_hash="0123456789abcdef")
     pq.write_table(table.replace_schema_metadata(provenance.parquet_metadata(record)), d / "other-def.parquet")
+    # Records a server must not run as they say: a year of simulated time, a setting no engine has.
+    base = provenance.read(d / "fs-seed2.parquet")
+    for name, change in (("long", {"duration": 3.2e7, "seed": 21}),
+                         ("unknown-setting", {"settings": {**base["settings"], "engine": {"warp": 9}}, "seed": 22})):
+        pq.write_table(table.replace_schema_metadata(provenance.parquet_metadata(dict(base, **change))),
+                       d / f"{name}.parquet")
     # Provenance stripped: only the declared fields tell what it is.
     pq.write_table(table.replace_schema_metadata(None), d / "bare.parquet")
     return d
@@ -158,6 +164,19 @@ def test_a_run_of_another_scenario_definition_is_refused(site, files):
     assert r.status_code == 400, r.text
     problem = next(p for p in r.json()["error"]["problems"] if p["column"] == "scenario_hash")
     assert "0123456789abcdef" in problem["message"] and provenance.scenario_hash(get_scenario(RING)) in problem["message"]
+
+
+@pytest.mark.parametrize(("name", "why"), [
+    ("long", "is not within the scenario's 0..900 s"),
+    ("unknown-setting", "cannot be simulated here"),
+])
+def test_a_record_the_server_cannot_run_is_not_checked_and_does_not_hold_the_queue(site, files, name, why):
+    client, pipe = site
+    r = _upload(client, files / f"{name}.parquet")
+    assert r.status_code == 202, r.text
+    run = _reproduction(pipe, r.json()["run_id"], timeout_s=60)
+    assert run.status == "done", run.reasons
+    assert run.reproduction["state"] == "not checked" and why in run.reproduction["message"], run.reproduction
 
 
 def test_a_declared_param_contradicting_the_file_is_refused(site, files):
