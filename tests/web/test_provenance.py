@@ -179,6 +179,17 @@ def test_a_record_the_server_cannot_run_is_not_checked_and_does_not_hold_the_que
     assert run.reproduction["state"] == "not checked" and why in run.reproduction["message"], run.reproduction
 
 
+def test_a_broken_provenance_line_is_refused_naming_it(site, files, tmp_path):
+    client, _ = site
+    text = (files / "fs-seed3.csv").read_text().split("\n", 1)[1]
+    broken = tmp_path / "broken.csv"
+    broken.write_text('#wavebench.run {"format": 1, "scenario_id": \n' + text)
+    r = _upload(client, broken, scenario_id=RING, controller="follower-stopper")
+    assert r.status_code == 400, r.text
+    problem = r.json()["error"]["problems"][0]
+    assert problem["file"] == "broken.csv" and problem["column"] == "wavebench.run" and "not JSON" in problem["message"]
+
+
 def test_a_declared_param_contradicting_the_file_is_refused(site, files):
     client, _ = site
     r = _upload(client, files / "fs-seed1.parquet", params='{"v_des": 7}')
