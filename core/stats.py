@@ -14,6 +14,8 @@ and intervals"):
 - :func:`relative_change`: ``100 (x / base - 1)`` [%] from a difference: the interval of the
   difference divided by the baseline mean, which is taken as the reference (exact for the
   paired and the one-seed-baseline cases' reference; to first order otherwise).
+- :func:`percent_change`: both steps at once, with the baseline mean over the seeds the
+  difference was taken on.
 """
 
 from __future__ import annotations
@@ -136,6 +138,25 @@ def relative_change(diff: Interval, base_mean: float) -> Interval:
         return None if x is None else 100.0 * x / base_mean
 
     return Interval(scale(diff.value), scale(diff.low), scale(diff.high), diff.n, diff.method)
+
+
+def percent_change(values: Mapping[object, float], base: Mapping[object, float],
+                   level: float = LEVEL) -> Interval | None:
+    """``100 (x̄ / b̄ - 1)`` [%] of ``values`` against ``base`` (each keyed by seed), with its interval.
+
+    The :func:`difference` of the means scaled by the baseline's mean over the seeds it was taken
+    on: the paired seeds when it is paired, every baseline seed for Welch, so the value is exactly
+    ``100 (x̄ / b̄ - 1)`` of the means compared. None without values on either side or with a zero
+    baseline mean. The leaderboard's entries and the paper study both compare through this.
+    """
+    if not values or not base:
+        return None
+    diff = difference(values, base, level)
+    reference = [float(base[k]) for k in values] if diff.method == "paired" else [float(v) for v in base.values()]
+    base_mean = math.fsum(reference) / len(reference)
+    if base_mean == 0 or not math.isfinite(base_mean):
+        return None
+    return relative_change(diff, base_mean)
 
 
 def saved_from_change(change: Interval) -> Interval:

@@ -64,12 +64,7 @@ def _interval(values: list[float]) -> dict[str, Any] | None:
 def _change(rows: list[dict], base_rows: list[dict], column: str) -> stats.Interval | None:
     mine = {_seed_key(r): r[column] for r in rows if _finite(r.get(column))}
     base = {_seed_key(r): r[column] for r in base_rows if _finite(r.get(column))}
-    if not mine or not base:
-        return None
-    base_mean = math.fsum(base.values()) / len(base)
-    if base_mean == 0:
-        return None
-    return stats.relative_change(stats.difference(mine, base), base_mean)
+    return stats.percent_change(mine, base)
 
 
 def build_entry(entry_id: str, rows: list[dict[str, Any]], base_rows: list[dict[str, Any]] | None,

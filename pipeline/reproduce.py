@@ -123,7 +123,7 @@ def resimulate(record: dict[str, Any], out: Path) -> None:
     """Run a provenance record's experiment again, writing its trajectory to ``out``."""
     scenario = get_scenario(record["scenario_id"])
     overrides = overrides_from_record(record)
-    human_model = overrides.pop("human_model", None) or (record.get("settings") or {}).get("human_model", "idm")
+    human_model = (record.get("settings") or {}).get("human_model", "idm")
     controller = record["controller"]
     if record["engine"] == "sumo":
         sumo.run(scenario, controller=controller, penetration=float(record["penetration"]), params=overrides,

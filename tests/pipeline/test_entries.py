@@ -138,3 +138,13 @@ def test_stats_refuse_what_they_cannot_summarise():
     with pytest.raises(ValueError):
         stats.mean_interval([1.0, float("nan")])
     assert stats.difference({0: 1.0}, {1: 2.0}).low is None  # one value each side: no variance known
+
+
+def test_a_paired_change_is_against_the_baseline_mean_over_the_same_seeds():
+    # The baseline has a fourth seed the entry lacks: pairing uses seeds 0-2, and so does the reference.
+    out = rank_entries(BASE + [_row("B", 3, 18.0, 2000.0, 10.0)] + A)
+    change = _entry(out, "A")["mpg_change_pct"]
+    paired_base = (16.0 + 16.3 + 16.6) / 3
+    mean = (19.0 + 19.4 + 19.5) / 3
+    assert change["method"] == "paired"
+    assert change["value"] == pytest.approx(100 * (mean / paired_base - 1), abs=1e-9)

@@ -7,10 +7,9 @@ baseline is one too). Each entry gives, from the per-run rows of :mod:`wavebench
 - the mean fleet mpg, throughput, speed and distance-weighted domain speed, each with its 95 %
   Student-t interval (:func:`wavebench.core.stats.mean_interval`);
 - the mpg change ``100 (mpg / base - 1)``, fuel saved ``100 (1 - base / mpg)``, throughput and
-  speed change against the baseline, with intervals: the difference of the means
-  (:func:`~wavebench.core.stats.difference`: paired by seed when the baseline ran every seed of
-  the entry, Welch otherwise) scaled by the baseline's mean over the same seeds
-  (:func:`~wavebench.core.stats.relative_change`), fuel saved from the mpg change
+  speed change against the baseline, with intervals (:func:`~wavebench.core.stats.percent_change`:
+  paired by seed when the baseline ran every seed of the entry, Welch otherwise, the same
+  function the leaderboard's entries use), fuel saved from the mpg change
   (:func:`~wavebench.core.stats.saved_from_change`);
 - the leaderboard's two flags (inflow or speed change below -10 %), decided on the mean change,
   and marked uncertain when the change's interval contains -10 %.
@@ -23,12 +22,11 @@ study's entries are its runs with the same numbers as ``table.csv``. The interva
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from typing import Any
 
 import pandas as pd
 
-from wavebench.core.stats import Interval, difference, mean_interval, relative_change, saved_from_change
+from wavebench.core.stats import Interval, mean_interval, percent_change, saved_from_change
 from wavebench.pipeline.leaderboard import DROP_THRESHOLD_PCT
 
 #: Columns that identify a configuration, as the run table spells them.
@@ -86,23 +84,6 @@ def _by_seed(rows: pd.DataFrame, column: str) -> dict[int, float]:
     return values
 
 
-def change_against(values: Mapping[int, float], base: Mapping[int, float]) -> Interval | None:
-    """``100 (x / base - 1)`` [%] of the means, with its interval; None without values or baseline.
-
-    The difference is paired by seed when the baseline has every seed of ``values`` (then the
-    reference is the baseline's mean over those seeds), Welch otherwise (reference: the mean of
-    every baseline seed).
-    """
-    if not values or not base:
-        return None
-    diff = difference(values, base)
-    reference = [base[k] for k in values] if diff.method == "paired" else list(base.values())
-    base_mean = mean_interval(reference).value
-    if base_mean == 0:
-        return None
-    return relative_change(diff, base_mean)
-
-
 def _put(row: dict[str, Any], name: str, interval: Interval | None) -> None:
     row[name] = None if interval is None else interval.value
     row[f"{name}_low"] = None if interval is None else interval.low
@@ -149,7 +130,7 @@ def build_entries(table: pd.DataFrame, drop_threshold_pct: float = DROP_THRESHOL
                 values = _by_seed(rows, column)
                 changes[name] = Interval(0.0, None, None, len(values), "none") if values else None
             else:
-                changes[name] = change_against(_by_seed(rows, column), base[column])
+                changes[name] = percent_change(_by_seed(rows, column), base[column])
             _put(entry, name, changes[name])
         mpg_change = changes["mpg_change_pct"]
         _put(entry, "fuel_saved_pct", None if mpg_change is None else saved_from_change(mpg_change))
