@@ -7,6 +7,9 @@
   (the paper has no heavy trucks; the tractor-trailer is the only heavy-duty model).
 - ``all-<class>``: every vehicle, CAVs included, is that class, so the KPI isolates the effect
   of the driving on one vehicle type.
+- every other family's distributions, read from its file, with ids ending in ``@<family>``:
+  ``fleet-mix@pfm-v2`` (Table 1 shares on the 2023 classes, class 4 PND truck in the place of
+  class 3, CAVs the midsize SUV) and ``all-<class>@pfm-v2``.
 
 Assignment is a pure function of the vehicle id, identical in every process and on every machine
 (no ``hash()``): the id is split into its non-digit skeleton and its digit groups, the skeleton is
@@ -23,7 +26,6 @@ from __future__ import annotations
 import hashlib
 import math
 import re
-from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
@@ -31,8 +33,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from wavebench.energy.coefficients import load_coefficient_file
-from wavebench.energy.fuel_models import DATA_FILES, ENERGY_MODELS, get_energy_model
+from wavebench.energy.families import REGISTRY, VehicleDistribution
 
 #: Vehicle types of the trajectory contract (``vehicle_type`` column).
 VEHICLE_TYPES = ("human", "av", "truck")
@@ -64,76 +65,11 @@ def vehicle_unit(vehicle_id: str) -> float:
     return ((offset % _TWO_64) >> 11) / float(1 << 53)
 
 
-@dataclass(frozen=True)
-class VehicleDistribution:
-    """How the vehicles of a run map to energy models.
-
-    Attributes:
-        id: versioned id (``fleet-mix-v1``, ``all-midsize-suv``).
-        title: human-readable name.
-        human: (energy model id, share) pairs for human vehicles; shares sum to 1.
-        av: energy model id of automated vehicles (``vehicle_type`` ``av``).
-        truck: energy model id of vehicles of type ``truck``.
-    """
-
-    id: str
-    title: str
-    human: tuple[tuple[str, float], ...]
-    av: str
-    truck: str
-
-    def __post_init__(self) -> None:
-        if not self.human:
-            raise ValueError(f"VehicleDistribution {self.id!r}: human must list at least one model")
-        for model_id in (*(m for m, _ in self.human), self.av, self.truck):
-            get_energy_model(model_id)
-        shares = [s for _, s in self.human]
-        if any(not (math.isfinite(s) and 0 < s <= 1) for s in shares):
-            raise ValueError(f"VehicleDistribution {self.id!r}: human shares must be in (0, 1], got {shares}")
-        if abs(math.fsum(shares) - 1.0) > 1e-9:
-            raise ValueError(f"VehicleDistribution {self.id!r}: human shares must sum to 1, got {math.fsum(shares)}")
-
-    @property
-    def human_models(self) -> tuple[str, ...]:
-        """Energy model ids of human vehicles, in share order."""
-        return tuple(m for m, _ in self.human)
-
-    @property
-    def human_shares(self) -> np.ndarray:
-        """Target share of each human model, in the order of ``human_models``."""
-        return np.array([s for _, s in self.human])
-
-    def model_for_unit(self, u: np.ndarray) -> np.ndarray:
-        """Human energy model id (object array) for positions u in [0, 1)."""
-        edges = np.cumsum(self.human_shares)[:-1]
-        picks = np.searchsorted(edges, np.asarray(u, dtype=float), side="right")
-        return np.array(self.human_models, dtype=object)[picks]
-
-
-#: The model version the ``-v1`` distributions and ``all-<class>`` are defined on; a new model
-#: version gets distributions with new ids rather than changing what these ids mean.
-DISTRIBUTION_MODEL_VERSION = "pfm-v1"
-
-
-def _build_distributions() -> dict[str, VehicleDistribution]:
-    version = DISTRIBUTION_MODEL_VERSION
-    data = load_coefficient_file(DATA_FILES[version])
-    mix = tuple((f"{version}/{cls}", float(share)) for cls, share in data["paper_table_1_human_vehicle_shares"].items())
-    distributions = [VehicleDistribution(
-        "fleet-mix-v1", "Fleet mix (paper Table 1 shares; CAVs 2019 RAV4)", mix, f"{version}/{data['cav_model']}",
-        f"{version}/class8-tractor-trailer")]
-    for model in ENERGY_MODELS.values():
-        if model.version == version:
-            distributions.append(VehicleDistribution(
-                f"all-{model.vehicle_class}", f"All vehicles: {model.title}", ((model.id, 1.0),), model.id, model.id))
-    return {d.id: d for d in distributions}
-
-
 #: The distribution a leaderboard ranks by unless told otherwise: the paper's Table 1 fleet mix.
 DEFAULT_DISTRIBUTION = "fleet-mix-v1"
 
-#: Every registered distribution by id, ``fleet-mix-v1`` first.
-DISTRIBUTIONS: dict[str, VehicleDistribution] = _build_distributions()
+#: Every registered distribution by id, ``fleet-mix-v1`` first, then each family's own.
+DISTRIBUTIONS: dict[str, VehicleDistribution] = REGISTRY.distributions
 DISTRIBUTION_IDS: tuple[str, ...] = tuple(DISTRIBUTIONS)
 
 

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable
-from types import SimpleNamespace
 from typing import Any
 
 import duckdb
@@ -46,8 +45,8 @@ import pyarrow.compute as pc
 from duckdb import sqltypes
 
 from wavebench.core.units import METERS_PER_MILE
-from wavebench.energy import formula
 from wavebench.energy.distributions import DISTRIBUTIONS, assign_models
+from wavebench.energy.families import REGISTRY
 from wavebench.energy.formula import SQL, SqlExpr, literal, sql_result
 from wavebench.energy.fuel_models import ENERGY_MODEL_IDS, ENERGY_MODELS, ENERGY_VERSION, EnergyModel
 
@@ -57,22 +56,21 @@ __all__ = ["ENERGY_VERSION", "FUNCTION_NAMES", "RELATION_NAMES", "macro_statemen
 # integer column is evaluated in DOUBLE, like the numpy path.
 _V = SqlExpr("CAST(v AS DOUBLE)")
 _A = SqlExpr("CAST(a AS DOUBLE)")
+_G = SqlExpr("CAST(g AS DOUBLE)")
+#: The flat road of the overloads without a grade argument: 0 folds the grade terms away.
+_FLAT = 0.0
 
 
 def _quote(text: str) -> str:
     return "'" + text.replace("'", "''") + "'"
 
 
-def _params(model: EnergyModel) -> SimpleNamespace:
-    """One model's parameters by attribute, as the formulas take them."""
-    c, b = model.coefficients, model.boundary
-    return SimpleNamespace(**{name: getattr(c, name) for name in c.__dataclass_fields__},
-                           **{name: getattr(b, name) for name in b.__dataclass_fields__},
-                           j_per_g=model.fuel.j_per_g)
+def _null_guard(args: tuple[str, ...]) -> str:
+    return " OR ".join(f"{x} IS NULL" for x in args)
 
 
-def _per_model(name: str, args: tuple[str, ...], body: Callable[[EnergyModel], Any]) -> str:
-    """``CREATE MACRO name(args)``: a CASE over the registered model ids; null in, null out.
+def _per_model(args: tuple[str, ...], body: Callable[[EnergyModel], Any]) -> str:
+    """One overload of a macro: a CASE over the registered model ids; null in, null out.
 
     The null test comes first: DuckDB's ``greatest`` skips a null argument, so a null speed
     would otherwise give ``beta0`` instead of null.
@@ -80,32 +78,52 @@ def _per_model(name: str, args: tuple[str, ...], body: Callable[[EnergyModel], A
     branches = "\n".join(f"    WHEN model_id = {_quote(m.id)} THEN {sql_result(body(m))}"
                          for m in ENERGY_MODELS.values())
     known = _quote("; known ids: " + ", ".join(ENERGY_MODEL_IDS))
-    return (f"CREATE OR REPLACE TEMP MACRO {name}({', '.join(args)}) AS CASE\n"
-            f"    WHEN {' OR '.join(f'{x} IS NULL' for x in args)} THEN NULL\n{branches}\n"
-            f"    ELSE error('unknown energy model id ''' || model_id || '''' || {known})\nEND")
+    unknown = f"error('unknown energy model id ''' || model_id || '''' || {known})"
+    return (f"({', '.join(args)}) AS CASE\n    WHEN {_null_guard(args)} THEN NULL\n{branches}\n"
+            f"    ELSE {unknown}\nEND")
 
 
-def _sample_energy() -> str:
-    """``wb_sample_energy(v, a)``: fuel rate and infeasible flag under every model at once."""
+def _macro(name: str, *overloads: str) -> str:
+    """``CREATE MACRO name(args) AS ..., (args) AS ...``: DuckDB picks the overload by arity."""
+    return f"CREATE OR REPLACE TEMP MACRO {name}" + ",\n".join(overloads)
+
+
+def _sample_energy(args: tuple[str, ...], g: Any) -> str:
+    """An overload of ``wb_sample_energy``: fuel rate and infeasible flag under every model at once."""
     fields = ",\n".join(
-        f"        {_quote(m.id)}: {{'fuel_rate_gps': {sql_result(formula.fuel_rate(_params(m), _V, _A, SQL))}, "
-        f"'infeasible': {sql_result(formula.infeasible(_params(m), _V, _A, SQL))}}}"
+        f"        {_quote(m.id)}: {{'fuel_rate_gps': {sql_result(m.form.fuel_rate(m.params, _V, _A, g, SQL))}, "
+        f"'infeasible': {sql_result(m.form.infeasible(m.params, _V, _A, g, SQL))}}}"
         for m in ENERGY_MODELS.values())
-    return ("CREATE OR REPLACE TEMP MACRO wb_sample_energy(v, a) AS CASE\n"
-            f"    WHEN v IS NULL OR a IS NULL THEN NULL\n    ELSE {{\n{fields}\n    }}\nEND")
+    return f"({', '.join(args)}) AS CASE\n    WHEN {_null_guard(args)} THEN NULL\n    ELSE {{\n{fields}\n    }}\nEND"
+
+
+def _fuel(m: EnergyModel, g: Any) -> Any:
+    return m.form.fuel_rate(m.params, _V, _A, g, SQL)
+
+
+def _infeasible(m: EnergyModel, g: Any) -> Any:
+    return m.form.infeasible(m.params, _V, _A, g, SQL)
+
+
+def _boundary(m: EnergyModel, g: Any) -> Any:
+    return m.form.max_accel(m.params, _V, g, SQL)
 
 
 def macro_statements() -> tuple[str, ...]:
     """The ``CREATE MACRO`` statements :func:`register` runs, generated from ``wavebench.energy.formula`` and
-    the coefficients of the registered models."""
-    va, v = ("model_id", "v", "a"), ("model_id", "v")
+    the coefficients of the registered models. Each per-sample function has an overload without
+    the grade (a flat road) and one with it."""
+    va, vag, v, vg = ("model_id", "v", "a"), ("model_id", "v", "a", "g"), ("model_id", "v"), ("model_id", "v", "g")
     return (
-        _per_model("wb_fuel_rate_gps", va, lambda m: formula.fuel_rate(_params(m), _V, _A, SQL)),
-        _per_model("wb_power_w", va, lambda m: formula.power(_params(m), _V, _A, SQL)),
-        _per_model("wb_infeasible", va, lambda m: formula.infeasible(_params(m), _V, _A, SQL)),
-        _per_model("wb_feasibility_boundary", v, lambda m: formula.feasibility_boundary(_params(m), _V, SQL)),
-        _per_model("wb_gallons_per_gram", ("model_id",), lambda m: m.gallons_per_gram),
-        _sample_energy(),
+        _macro("wb_fuel_rate_gps", _per_model(va, lambda m: _fuel(m, _FLAT)), _per_model(vag, lambda m: _fuel(m, _G))),
+        _macro("wb_power_w", _per_model(va, lambda m: _fuel(m, _FLAT) * m.fuel.j_per_g),
+               _per_model(vag, lambda m: _fuel(m, _G) * m.fuel.j_per_g)),
+        _macro("wb_infeasible", _per_model(va, lambda m: _infeasible(m, _FLAT)),
+               _per_model(vag, lambda m: _infeasible(m, _G))),
+        _macro("wb_feasibility_boundary", _per_model(v, lambda m: _boundary(m, _FLAT)),
+               _per_model(vg, lambda m: _boundary(m, _G))),
+        _macro("wb_gallons_per_gram", _per_model(("model_id",), lambda m: m.gallons_per_gram)),
+        _macro("wb_sample_energy", _sample_energy(("v", "a"), _FLAT), _sample_energy(("v", "a", "g"), _G)),
         f"CREATE OR REPLACE TEMP MACRO wb_meters_per_mile() AS {literal(METERS_PER_MILE)}",
         f"CREATE OR REPLACE TEMP MACRO wb_energy_version() AS {_quote(ENERGY_VERSION)}",
     )
@@ -133,22 +151,28 @@ _MACRO_NAMES = ("wb_fuel_rate_gps", "wb_power_w", "wb_infeasible", "wb_feasibili
 #: The SQL functions ``register`` adds.
 FUNCTION_NAMES: tuple[str, ...] = (*_MACRO_NAMES, "wb_assign_model")
 #: The relations ``register`` adds.
-RELATION_NAMES: tuple[str, ...] = ("energy_models", "energy_distributions")
+RELATION_NAMES: tuple[str, ...] = ("energy_models", "energy_distributions", "energy_families")
 
 
-def _model_rows() -> list[tuple[str, str, str, float]]:
-    return [(m.id, m.title, m.fuel.name, m.mass_kg) for m in ENERGY_MODELS.values()]
+def _model_rows() -> list[tuple[str, str, str, float, str]]:
+    return [(m.id, m.title, m.fuel.name, m.mass_kg, m.family) for m in ENERGY_MODELS.values()]
 
 
-def _distribution_rows() -> list[tuple[str, str]]:
-    return [(d.id, d.title) for d in DISTRIBUTIONS.values()]
+def _distribution_rows() -> list[tuple[str, str, str]]:
+    return [(d.id, d.title, d.family) for d in DISTRIBUTIONS.values()]
+
+
+def _family_rows() -> list[tuple[str, str, str, str, str]]:
+    return [(f.id, f.title, f.form.id, f.content_hash, f.fleet_distribution.id) for f in REGISTRY.families.values()]
 
 
 # name -> (column definitions, rows). Plain temporary tables filled through bound parameters:
 # registering an Arrow table instead would import pandas, about a second per process.
 _RELATIONS: dict[str, tuple[str, Callable[[], list[tuple[Any, ...]]]]] = {
-    "energy_models": ("model_id VARCHAR, title VARCHAR, fuel VARCHAR, mass_kg DOUBLE", _model_rows),
-    "energy_distributions": ("distribution_id VARCHAR, title VARCHAR", _distribution_rows),
+    "energy_models": ("model_id VARCHAR, title VARCHAR, fuel VARCHAR, mass_kg DOUBLE, family_id VARCHAR", _model_rows),
+    "energy_distributions": ("distribution_id VARCHAR, title VARCHAR, family_id VARCHAR", _distribution_rows),
+    "energy_families": ("family_id VARCHAR, title VARCHAR, form VARCHAR, content_hash VARCHAR, "
+                        "fleet_distribution_id VARCHAR", _family_rows),
 }
 
 

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+# --- pfm-v1: the seed paper's capped polynomial (Lee et al. 2021, section 3); no grade input -----
 
 def fuel_rate(c: Any, v: Any, a: Any, ops: Any) -> Any:
     """Fuel mass rate [g/s] of the capped degree-3 polynomial at speed v [m/s], acceleration a [m/s^2].
@@ -63,9 +64,61 @@ def infeasible(b: Any, v: Any, a: Any, ops: Any) -> Any:
     return ops.where(v > b.vm, True, ops.where(a <= floor, False, a > feasibility_boundary(b, v, ops)))
 
 
-def power(p: Any, v: Any, a: Any, ops: Any) -> Any:
-    """Fuel power [W]: fuel rate [g/s] times the fuel's lower heating value ``j_per_g`` [J/g]."""
-    return fuel_rate(p, v, a, ops) * p.j_per_g
+# --- pfm-v2: the CIRCLES consortium's 2023 simplified models, with road grade ---------------------
+# Inputs: speed v [m/s], acceleration a [m/s^2], road grade g [rad]. Parameters: see
+# ``wavebench.energy.coefficients.PFMv2Coefficients``; ``p.engine`` ("si" gasoline, "ci" diesel)
+# and ``p.project`` (project infeasible accelerations, the release's default) are plain Python
+# values, so each model's SQL holds only the branches it takes.
+
+#: [m/s] speeds are floored at this in the divisions of the form (as the release does).
+V_FLOOR = 1e-12
+#: [m/s], [m/s^2]: a sample slower than this and with |a| below the second is standing still (idle).
+IDLE_SPEED = 0.1
+IDLE_ACCEL = 0.01
+
+
+def max_accel_v2(p: Any, v: Any, g: Any, ops: Any) -> Any:
+    """Most acceleration [m/s^2] the vehicle delivers at speed v [m/s] on grade g [rad].
+
+    ``a_max = min(b1, b2 / max(v, 1e-12) - b3 v^2) - min(b4, b5 + b6 v) g``: a traction or power
+    limit, lowered uphill by the share of gravity the grade takes.
+    """
+    return (ops.least(p.b1, p.b2 / ops.greatest(v, V_FLOOR) - p.b3 * (v * v))
+            - ops.least(p.b4, p.b5 + p.b6 * v) * g)
+
+
+def infeasible_v2(p: Any, v: Any, a: Any, g: Any, ops: Any) -> Any:
+    """True for a negative speed or an acceleration above ``a_max(v, g)`` (the release's flags 2 and 1)."""
+    return ops.where(v < 0.0, True, a > max_accel_v2(p, v, g, ops))
+
+
+def fuel_rate_v2(p: Any, v: Any, a: Any, g: Any, ops: Any) -> Any:
+    """Fuel mass rate [g/s] of a 2023 simplified model at (v, a, g); never negative.
+
+    1. Projection (``p.project``): ``a := min(a, a_max(v, g))``; a negative speed counts as 0.
+    2. ``a+ = max(a, a*)`` with ``a* = -(p0 + p1 v + p2 v^2) / (2 (q0 + q1 max(v, 1e-12)))``, the
+       vertex of the polynomial in a: below it the fitted rate would rise again as a falls.
+    3. ``f = c0 + c1 v + c2 v^2 + c3 v^3 + (p0 + p1 v + p2 v^2) a + (q0 + q1 v) a+^2 + (z0 + z1 v + z2 v^2) g``.
+    4. Gasoline: at most vc the rate is at least beta0, above vc at least 0, and 0 when braking at
+       or below ``a_brake = a0 + a1 v + a2 g + a3 v^2 + a4 v g`` (fuel cut). Diesel: at least
+       ``h0 + h1 v``.
+    5. Standing still (v < 0.1 m/s, |a| < 0.01 m/s^2): ``f_idle``.
+    """
+    if p.project:
+        a = ops.least(a, max_accel_v2(p, v, g, ops))
+    v = ops.greatest(v, 0.0)
+    linear = p.p0 + v * (p.p1 + v * p.p2)
+    vertex = (0.0 - linear) / (2.0 * (p.q0 + p.q1 * ops.greatest(v, V_FLOOR)))
+    ap = ops.greatest(a, vertex)
+    f = (p.c0 + v * (p.c1 + v * (p.c2 + v * p.c3)) + a * linear + ap * ap * (p.q0 + p.q1 * v)
+         + g * (p.z0 + v * (p.z1 + v * p.z2)))
+    if p.engine == "si":
+        brake = p.a0 + v * (p.a1 + v * p.a3) + g * (p.a2 + v * p.a4)
+        f = ops.where(v <= p.vc, ops.greatest(f, p.beta0), ops.where(a <= brake, 0.0, ops.greatest(f, 0.0)))
+    else:
+        f = ops.greatest(f, p.h0 + p.h1 * v)
+    standing = (v < IDLE_SPEED) & (a < IDLE_ACCEL) & (a > -IDLE_ACCEL)
+    return ops.where(standing, p.f_idle, f)
 
 
 #: numpy operations (``np.maximum`` and ``np.minimum`` propagate NaN, like the SQL side's null).
@@ -126,6 +179,15 @@ class SqlExpr:
     def __le__(self, other: Any) -> SqlExpr:  # type: ignore[override]
         return SqlExpr(f"({_text(self)} <= {_text(other)})")
 
+    def __ge__(self, other: Any) -> SqlExpr:  # type: ignore[override]
+        return SqlExpr(f"({_text(self)} >= {_text(other)})")
+
+    def __and__(self, other: Any) -> SqlExpr:
+        return SqlExpr(f"({_text(self)} AND {_text(other)})")
+
+    def __rand__(self, other: Any) -> SqlExpr:
+        return SqlExpr(f"({_text(other)} AND {_text(self)})")
+
     def __or__(self, other: Any) -> SqlExpr:
         return SqlExpr(f"({_text(self)} OR {_text(other)})")
 
@@ -168,8 +230,10 @@ def _function(name: str, fold: Any) -> Any:
     return call
 
 
-def _case(condition: Any, then: Any, otherwise: Any) -> SqlExpr:
+def _case(condition: Any, then: Any, otherwise: Any) -> Any:
     # CASE evaluates a branch only on the rows that take it: the point of ``where`` in SQL.
+    if isinstance(condition, bool | np.bool_):  # decided when the SQL is written
+        return then if condition else otherwise
     return SqlExpr(f"CASE WHEN {_text(condition)} THEN {_text(then)} ELSE {_text(otherwise)} END")
 
 

@@ -2,7 +2,7 @@
 
 The predecessor converted grams to gallons with two different constants (1.268 gal/h per g/s in
 its leaderboard SQL, 1.119 for every fuel in its Python), so simulation-side and leaderboard mpg
-disagreed. Here the constants are read once from the coefficient file's ``unit_constants`` and
+disagreed. Here the constants are read once from ``energy/data/units.json`` and
 every path (Python, DuckDB functions, KPI queries) converts through this module:
 
 - gasoline: 1 g/s = 1.268 gal/h (about 2839 g per gallon), lower heating value 42 360 J/g;
@@ -19,11 +19,10 @@ from typing import Any
 import numpy as np
 
 from wavebench.core.units import METERS_PER_MILE, SECONDS_PER_HOUR
-from wavebench.energy.coefficients import load_coefficient_file
+from wavebench.energy.coefficients import load_data_file
 
-#: The coefficient file whose ``unit_constants`` define the project's units.
-UNITS_SOURCE = "pfm_v1.json"
-
+#: The data file that defines the project's units.
+UNITS_SOURCE = "units.json"
 
 
 @dataclass(frozen=True)
@@ -58,7 +57,7 @@ class Fuel:
 
 
 def _load_fuels() -> dict[str, Fuel]:
-    constants: dict[str, Any] = load_coefficient_file(UNITS_SOURCE)["unit_constants"]
+    constants: dict[str, Any] = load_data_file(UNITS_SOURCE)
     if float(constants["meters_per_mile"]) != METERS_PER_MILE:
         raise ValueError(f"{UNITS_SOURCE}: meters_per_mile {constants['meters_per_mile']!r} is not the "
                          f"international mile, {METERS_PER_MILE} m")

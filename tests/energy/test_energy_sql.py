@@ -27,12 +27,18 @@ from wavebench.energy.fuel_models import (
 )
 
 REPO = Path(__file__).resolve().parents[2]
-RAW = json.loads((REPO / "energy" / "data" / "pfm_v1.json").read_text())
+RAW = json.loads((REPO / "energy" / "data" / "families" / "pfm-v1.json").read_text())
 
-# Test queries, with every value bound as a parameter.
+# Test queries, with every value bound as a parameter: on a flat road, and on the sample's grade.
 PER_ROW = """
 SELECT wb_fuel_rate_gps(model_id, v, a) AS fuel, wb_power_w(model_id, v, a) AS power,
        wb_infeasible(model_id, v, a) AS infeasible, wb_feasibility_boundary(model_id, v) AS g,
+       wb_gallons_per_gram(model_id) AS gpg
+FROM samples ORDER BY i
+"""
+PER_ROW_GRADE = """
+SELECT wb_fuel_rate_gps(model_id, v, a, grade) AS fuel, wb_power_w(model_id, v, a, grade) AS power,
+       wb_infeasible(model_id, v, a, grade) AS infeasible, wb_feasibility_boundary(model_id, v, grade) AS g,
        wb_gallons_per_gram(model_id) AS gpg
 FROM samples ORDER BY i
 """
@@ -53,34 +59,46 @@ def random_samples(n: int, seed: int = 0) -> pa.Table:
         "model_id": pa.array(np.array(ENERGY_MODEL_IDS, dtype=object)[rng.integers(0, len(ENERGY_MODEL_IDS), n)]),
         "v": rng.uniform(0.0, 45.0, n),  # past vm = 40 m/s too
         "a": rng.uniform(-4.0, 4.0, n),
+        "grade": rng.uniform(-0.08, 0.08, n),  # [rad]
     })
 
 
-def test_sql_path_equals_python_path_on_random_samples(con) -> None:
+@pytest.mark.parametrize("with_grade", [False, True], ids=["flat", "grade"])
+def test_sql_path_equals_python_path_on_random_samples(con, with_grade: bool) -> None:
     samples = random_samples(10_000)
     con.register("samples", samples)
-    out = con.sql(PER_ROW).to_arrow_table()
+    out = con.sql(PER_ROW_GRADE if with_grade else PER_ROW).to_arrow_table()
     ids, v, a = samples["model_id"], samples["v"].to_numpy(), samples["a"].to_numpy()
-    np.testing.assert_allclose(out["fuel"].to_numpy(), fuel_rate_by_model(ids, v, a), rtol=1e-12)
-    np.testing.assert_allclose(out["power"].to_numpy(), power_by_model(ids, v, a), rtol=1e-12)
-    np.testing.assert_allclose(out["g"].to_numpy(), feasibility_boundary_by_model(ids, v), rtol=1e-12)
+    g = samples["grade"].to_numpy() if with_grade else 0.0
+    fuel = out["fuel"].to_numpy()
+    np.testing.assert_allclose(fuel, fuel_rate_by_model(ids, v, a, g), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(out["power"].to_numpy(), power_by_model(ids, v, a, g), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(out["g"].to_numpy(), feasibility_boundary_by_model(ids, v, g), rtol=1e-12)
     np.testing.assert_allclose(out["gpg"].to_numpy(), gallons_per_gram_by_model(ids), rtol=1e-12)
     flags = out["infeasible"].to_numpy(zero_copy_only=False)
-    np.testing.assert_array_equal(flags, infeasible_by_model(ids, v, a))
+    np.testing.assert_array_equal(flags, infeasible_by_model(ids, v, a, g))
     assert 0.05 < flags.mean() < 0.95
     # And against each model object, so the per-row table cannot hide a mix-up.
+    g = np.broadcast_to(g, v.shape)
     for model_id, model in ENERGY_MODELS.items():
         rows = (samples["model_id"].to_numpy(zero_copy_only=False) == model_id)
-        np.testing.assert_allclose(out["fuel"].to_numpy()[rows], model.fuel_rate(v[rows], a[rows]), rtol=1e-12)
+        np.testing.assert_allclose(fuel[rows], model.fuel_rate(v[rows], a[rows], g[rows]), rtol=1e-12, atol=1e-15)
+    # The 2023 models see the grade (uphill burns more), the paper's do not.
+    if with_grade:
+        flat = con.sql(PER_ROW).to_arrow_table()["fuel"].to_numpy()
+        ids_np = samples["model_id"].to_numpy(zero_copy_only=False)
+        v1 = np.char.startswith(ids_np.astype(str), "pfm-v1/")
+        np.testing.assert_array_equal(fuel[v1], flat[v1])
+        assert (fuel[~v1] != flat[~v1]).mean() > 0.5
 
 
-@pytest.mark.parametrize("row", RAW["checks"]["rows"], ids=lambda r: r["model"])
+@pytest.mark.parametrize("row", RAW["checks"], ids=lambda r: r["class"])
 def test_check_values_through_sql(con, row: dict) -> None:
-    model_id = f"pfm-v1/{row['model']}"
+    model_id = f"pfm-v1/{row['class']}"
     fuel, flag, gallons = con.execute(
         "SELECT wb_fuel_rate_gps($m, $v, $a), wb_infeasible($m, $v, $a), wb_fuel_rate_gps($m, $v, $a) * wb_gallons_per_gram($m)",
         {"m": model_id, "v": float(row["v"]), "a": float(row["a"])}).fetchall()[0]
-    assert fuel == pytest.approx(row["fuel_g_per_s"], abs=5e-7)
+    assert fuel == pytest.approx(row["fuel_rate_gps"], abs=5e-7)
     assert flag is row.get("infeasible", False)
     if "mpg" in row:
         sql_mpg = con.execute("SELECT $d / wb_meters_per_mile() / $g", {"d": float(row["v"]), "g": gallons}).fetchall()[0][0]
@@ -103,12 +121,15 @@ def test_assign_model_in_sql_equals_python(con) -> None:
 
 
 def test_relations_list_the_registries(con) -> None:
-    dists = con.execute("SELECT distribution_id, title FROM energy_distributions").fetchall()
-    assert [d for d, _ in dists] == list(DISTRIBUTION_IDS) and dists[0][0] == "fleet-mix-v1"
-    models = con.execute("SELECT model_id, title, fuel, mass_kg FROM energy_models").fetchall()
-    assert models == [(m.id, m.title, m.fuel.name, m.mass_kg) for m in ENERGY_MODELS.values()]
+    dists = con.execute("SELECT distribution_id, title, family_id FROM energy_distributions").fetchall()
+    assert [d for d, _, _ in dists] == list(DISTRIBUTION_IDS) and dists[0][0] == "fleet-mix-v1"
+    assert [f for _, _, f in dists] == [d.family for d in DISTRIBUTIONS.values()]
+    models = con.execute("SELECT model_id, title, fuel, mass_kg, family_id FROM energy_models").fetchall()
+    assert models == [(m.id, m.title, m.fuel.name, m.mass_kg, m.family) for m in ENERGY_MODELS.values()]
+    families = con.execute("SELECT family_id, form, fleet_distribution_id FROM energy_families").fetchall()
+    assert families == [("pfm-v1", "pfm-v1", "fleet-mix-v1"), ("pfm-v2", "pfm-v2", "fleet-mix@pfm-v2")]
     assert con.execute("SELECT wb_energy_version(), wb_meters_per_mile()").fetchall() == [(ENERGY_VERSION, 1609.344)]
-    assert energy_sql.ENERGY_VERSION == ENERGY_VERSION == "pfm-v1"
+    assert energy_sql.ENERGY_VERSION == ENERGY_VERSION
 
 
 def test_register_is_idempotent(con) -> None:
@@ -119,7 +140,7 @@ def test_register_is_idempotent(con) -> None:
         "SELECT DISTINCT function_name FROM duckdb_functions() WHERE function_name LIKE 'wb_%'").fetchall()}
     assert names == set(energy_sql.FUNCTION_NAMES)
     assert con.execute("SELECT wb_fuel_rate_gps('pfm-v1/rav4-2019', 0.0, 0.0)").fetchall()[0][0] == pytest.approx(
-        RAW["models"]["rav4-2019"]["coefficients"]["C0"], rel=1e-15)
+        RAW["classes"]["rav4-2019"]["coefficients"]["C0"], rel=1e-15)
 
 
 def test_nulls_give_nulls(con) -> None:
@@ -138,7 +159,7 @@ def test_nulls_give_nulls(con) -> None:
 
 @pytest.mark.parametrize("query, names", [
     ("SELECT wb_fuel_rate_gps('rav4-2019', 1.0, 1.0)", ("'rav4-2019'", "pfm-v1/rav4-2019")),
-    ("SELECT wb_gallons_per_gram('pfm-v2/rav4-2019')", ("'pfm-v2/rav4-2019'", "pfm-v1/compact-sedan")),
+    ("SELECT wb_gallons_per_gram('pfm-v2/rav4-2019')", ("'pfm-v2/rav4-2019'", "pfm-v1/compact-sedan", "pfm-v2/midsize-suv")),
     ("SELECT wb_assign_model('fleet-mix', 'human_0', 'human')", ("'fleet-mix'", "fleet-mix-v1")),
     ("SELECT wb_assign_model('fleet-mix-v1', 'car_0', 'car')", ("'car'", "human, av, truck")),
 ])
@@ -161,6 +182,8 @@ def test_macros_take_every_coefficient_from_the_package_data() -> None:
     fuel = next(s for s in energy_sql.macro_statements() if "MACRO wb_fuel_rate_gps(" in s)
     boundary = next(s for s in energy_sql.macro_statements() if "MACRO wb_feasibility_boundary(" in s)
     for model_id, model in ENERGY_MODELS.items():
+        if model.boundary is None:
+            continue  # the 2023 form's numbers are checked by tests/energy/test_pfm_v2.py
         fuel_branch = fuel.split(f"WHEN model_id = '{model_id}' THEN ")[1].split("\n")[0]
         for name, value in dataclasses.asdict(model.coefficients).items():
             # Zero terms are left out; beta0 = 0 stays as the floor of greatest().
@@ -187,12 +210,18 @@ def test_sample_energy_gives_every_model_at_once_equal_to_the_python_path(con) -
                                       infeasible_by_model([model_id] * n, v, a))
     assert con.execute("SELECT wb_sample_energy(NULL, 1.0), wb_sample_energy(1.0, NULL)").fetchall() == [(None, None)]
     one = con.execute("SELECT wb_sample_energy(20, 0)").fetchall()[0][0]
-    assert one["pfm-v1/compact-sedan"]["fuel_rate_gps"] == pytest.approx(RAW["checks"]["rows"][0]["fuel_g_per_s"], abs=5e-7)
+    assert one["pfm-v1/compact-sedan"]["fuel_rate_gps"] == pytest.approx(RAW["checks"][0]["fuel_rate_gps"], abs=5e-7)
+    graded = con.sql("SELECT wb_sample_energy(v, a, grade) AS e FROM samples ORDER BY i").to_arrow_table()["e"]
+    g = samples["grade"].to_numpy()
+    for model_id in ENERGY_MODEL_IDS:
+        field = graded.combine_chunks().field(model_id)
+        np.testing.assert_allclose(field.field("fuel_rate_gps").to_numpy(),
+                                   fuel_rate_by_model([model_id] * n, v, a, g), rtol=1e-12, atol=1e-15)
 
 
 def test_a_cursor_can_be_registered_too(con) -> None:
     cursor = con.cursor()
     energy_sql.register(cursor)
     row = cursor.execute("SELECT wb_fuel_rate_gps('pfm-v1/rav4-2019', 0.0, 0.0), count(*) FROM energy_models").fetchall()
-    assert row == [(pytest.approx(RAW["models"]["rav4-2019"]["coefficients"]["C0"], rel=1e-15), len(ENERGY_MODELS))]
+    assert row == [(pytest.approx(RAW["classes"]["rav4-2019"]["coefficients"]["C0"], rel=1e-15), len(ENERGY_MODELS))]
     assert cursor.execute("SELECT wb_assign_model('fleet-mix-v1', 'av_1', 'av')").fetchall() == [("pfm-v1/rav4-2019",)]

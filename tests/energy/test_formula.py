@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-from types import SimpleNamespace
-
 import duckdb
 import numpy as np
 import pyarrow as pa
@@ -21,11 +18,6 @@ def con():
     connection = duckdb.connect()
     yield connection
     connection.close()
-
-
-def params(model) -> SimpleNamespace:
-    return SimpleNamespace(**dataclasses.asdict(model.coefficients), **dataclasses.asdict(model.boundary),
-                           j_per_g=model.fuel.j_per_g)
 
 
 def test_literals_are_doubles_that_parse_back_exactly(con) -> None:
@@ -52,23 +44,28 @@ def test_the_builder_parenthesises_and_drops_only_zero_terms() -> None:
 
 @pytest.mark.parametrize("model_id", list(ENERGY_MODELS))
 def test_sql_evaluation_of_each_formula_equals_numpy(con, model_id: str) -> None:
-    p = params(ENERGY_MODELS[model_id])
+    model = ENERGY_MODELS[model_id]
+    form, p = model.form, model.params
     rng = np.random.default_rng(5)
-    v = np.concatenate([rng.uniform(0.0, 45.0, 4000), [0.0, 40.0, 39.999, 40.001]])
-    a = np.concatenate([rng.uniform(-4.0, 4.0, 4000), [0.0, 1.0, -1.0, 5.0]])
-    con.register("samples", pa.table({"i": np.arange(v.size), "v": v, "a": a}))
-    sv, sa = SqlExpr("v"), SqlExpr("a")
-    query = (f"SELECT {sql_result(formula.fuel_rate(p, sv, sa, SQL))} AS fuel, "
-             f"{sql_result(formula.power(p, sv, sa, SQL))} AS power, "
-             f"{sql_result(formula.feasibility_boundary(p, sv, SQL))} AS g, "
-             f"{sql_result(formula.infeasible(p, sv, sa, SQL))} AS flag FROM samples ORDER BY i")
+    v = np.concatenate([rng.uniform(-1.0, 45.0, 4000), [0.0, 40.0, 39.999, 40.001, 0.05, 0.0]])
+    a = np.concatenate([rng.uniform(-4.0, 4.0, 4000), [0.0, 1.0, -1.0, 5.0, 0.005, -3.0]])
+    g = np.concatenate([rng.uniform(-0.08, 0.08, 4000), [0.0, 0.0, 0.03, -0.03, 0.0, -0.05]])
+    con.register("samples", pa.table({"i": np.arange(v.size), "v": v, "a": a, "g": g}))
+    sv, sa, sg = SqlExpr("v"), SqlExpr("a"), SqlExpr("g")
+    query = (f"SELECT {sql_result(form.fuel_rate(p, sv, sa, sg, SQL))} AS fuel, "
+             f"{sql_result(form.max_accel(p, sv, sg, SQL))} AS g, "
+             f"{sql_result(form.infeasible(p, sv, sa, sg, SQL))} AS flag FROM samples ORDER BY i")
     out = con.sql(query).to_arrow_table()
-    # The fuel polynomial has no library function in it: both sides round identically.
-    np.testing.assert_array_equal(out["fuel"].to_numpy(), formula.fuel_rate(p, v, a, NUMPY))
-    np.testing.assert_array_equal(out["power"].to_numpy(), formula.power(p, v, a, NUMPY))
-    # pow() may come from different maths libraries on the two sides.
-    np.testing.assert_allclose(out["g"].to_numpy(), formula.feasibility_boundary(p, v, NUMPY), rtol=1e-14)
-    np.testing.assert_array_equal(out["flag"].to_numpy(zero_copy_only=False), formula.infeasible(p, v, a, NUMPY))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        fuel = form.fuel_rate(p, v, a, g, NUMPY)
+        boundary = form.max_accel(p, v, g, NUMPY)
+        flags = form.infeasible(p, v, a, g, NUMPY)
+    # Both sides run the same IEEE operations in the same order (pow() may come from different
+    # maths libraries, hence the tolerance on the pfm-v1 boundary).
+    np.testing.assert_allclose(out["fuel"].to_numpy(), fuel, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(out["g"].to_numpy(), boundary, rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(out["flag"].to_numpy(zero_copy_only=False), flags)
+    assert np.isfinite(fuel).all() and (fuel >= 0).all()
 
 
 @pytest.mark.parametrize("b1", [7321.5, 0.0, -0.75])

@@ -18,7 +18,6 @@ from wavebench.energy.fuel_models import (
     ENERGY_MODEL_IDS,
     ENERGY_MODELS,
     ENERGY_VERSION,
-    VEHICLE_CLASSES,
     feasibility_boundary_by_model,
     fuel_rate_by_model,
     gallons_per_gram,
@@ -33,15 +32,18 @@ from wavebench.energy.units import FUELS, Fuel, get_fuel
 
 REPO = Path(__file__).resolve().parents[2]
 # The test reads the shipped file itself rather than through the code under test.
-RAW = json.loads((REPO / "energy" / "data" / "pfm_v1.json").read_text())
-CHECKS = RAW["checks"]["rows"]
+DATA = REPO / "energy" / "data"
+RAW = json.loads((DATA / "families" / "pfm-v1.json").read_text())
+UNITS = json.loads((DATA / "units.json").read_text())
+CHECKS = RAW["checks"]
 CLASSES = ("compact-sedan", "midsize-sedan", "midsize-suv", "light-duty-pickup", "class3-pnd-truck",
            "rav4-2019", "class8-tractor-trailer")
+V1_IDS = tuple(f"pfm-v1/{c}" for c in CLASSES)
 
 
 def json_fuel_rate(cls: str, v: np.ndarray, a: np.ndarray) -> np.ndarray:
     """The json's ``form`` written out term by term (not Horner), from the json's numbers."""
-    c = RAW["models"][cls]["coefficients"]
+    c = RAW["classes"][cls]["coefficients"]
     ap = np.maximum(a, 0)
     f = (c["C0"] + c["C1"] * v + c["C2"] * v**2 + c["C3"] * v**3 + c["p0"] * a + c["p1"] * a * v
          + c["p2"] * a * v**2 + c["q0"] * ap**2 + c["q1"] * ap**2 * v)
@@ -50,16 +52,16 @@ def json_fuel_rate(cls: str, v: np.ndarray, a: np.ndarray) -> np.ndarray:
 
 def json_boundary(cls: str, v: np.ndarray) -> np.ndarray:
     """The json's ``feasibility_boundary_form`` for 0 <= v <= vm."""
-    b = RAW["models"][cls]["feasibility_boundary"]
-    vm = RAW["models"][cls]["v_max_fit_mps"]
+    b = RAW["classes"][cls]["coefficients"]
+    vm = b["vm"]
     return b["b4"] * v + b["b5"] + (v != 0) * b["b1"] * (v / vm) ** b["b2"] * (1 - v / vm) ** b["b3"]
 
 
-@pytest.mark.parametrize("row", CHECKS, ids=[f"{r['model']}@{r['v']},{r['a']}" for r in CHECKS])
+@pytest.mark.parametrize("row", CHECKS, ids=[f"{r['class']}@{r['v']},{r['a']}" for r in CHECKS])
 def test_check_values_of_the_coefficient_file(row: dict) -> None:
-    model = get_energy_model(f"pfm-v1/{row['model']}")
+    model = get_energy_model(f"pfm-v1/{row['class']}")
     fuel = float(model.fuel_rate(row["v"], row["a"]))
-    assert fuel == pytest.approx(row["fuel_g_per_s"], abs=5e-7)
+    assert fuel == pytest.approx(row["fuel_rate_gps"], abs=5e-7)
     assert bool(model.infeasible(row["v"], row["a"])) is row.get("infeasible", False)
     if "mpg" in row:
         # One second of driving: v metres on `fuel` grams.
@@ -67,18 +69,18 @@ def test_check_values_of_the_coefficient_file(row: dict) -> None:
 
 
 def test_registry_holds_the_seven_classes_with_versioned_ids() -> None:
-    assert ENERGY_VERSION == "pfm-v1"
-    assert tuple(f"pfm-v1/{c}" for c in CLASSES) == ENERGY_MODEL_IDS
-    assert set(VEHICLE_CLASSES) == set(CLASSES) == set(RAW["models"])
+    assert ENERGY_VERSION.startswith("pfm-v1.") and "_pfm-v2." in ENERGY_VERSION
+    assert ENERGY_MODEL_IDS[:7] == V1_IDS
+    assert set(CLASSES) == set(RAW["classes"])
 
 
-@pytest.mark.parametrize("model_id", ENERGY_MODEL_IDS)
+@pytest.mark.parametrize("model_id", V1_IDS)
 def test_energy_model_contract(model_id: str) -> None:
     model = ENERGY_MODELS[model_id]
-    raw = RAW["models"][model.vehicle_class]
-    assert model.id == f"{model.version}/{model.vehicle_class}" and model.version == ENERGY_VERSION
-    assert model.fuel.name == raw["fuel"] and model.mass_kg == raw["mass_kg"] and model.title
-    assert dataclasses.asdict(model.coefficients) == raw["coefficients"]
+    raw = RAW["classes"][model.vehicle_class]
+    assert model.id == f"{model.version}/{model.vehicle_class}" and model.version == "pfm-v1"
+    assert model.fuel.name == raw["fuel"] and model.mass_kg == raw["mass_kg"] and model.title == raw["title"]
+    assert {**dataclasses.asdict(model.coefficients), **dataclasses.asdict(model.boundary)} == raw["coefficients"]
     with pytest.raises(dataclasses.FrozenInstanceError):
         model.mass_kg = 1.0  # type: ignore[misc]
 
@@ -90,11 +92,11 @@ def test_energy_model_contract(model_id: str) -> None:
     # Non-negative coefficients: more throttle or more speed never burns less.
     assert (np.diff(fuel[a[:, 0] >= 0], axis=0) >= -1e-15).all()
     assert (np.diff(fuel[a[:, 0] >= 0], axis=1) >= -1e-15).all()
-    np.testing.assert_allclose(model.power(v, a), fuel * RAW["unit_constants"][f"{raw['fuel']}_J_per_g"], rtol=1e-15)
+    np.testing.assert_allclose(model.power(v, a), fuel * UNITS[f"{raw['fuel']}_J_per_g"], rtol=1e-15)
 
     g = model.feasibility_boundary(v[0])
     np.testing.assert_allclose(g, json_boundary(model.vehicle_class, v[0]), rtol=1e-12, atol=1e-12)
-    assert float(model.feasibility_boundary(0.0)) == pytest.approx(raw["feasibility_boundary"]["b5"], rel=1e-15)
+    assert float(model.feasibility_boundary(0.0)) == pytest.approx(raw["coefficients"]["b5"], rel=1e-15)
     np.testing.assert_array_equal(model.infeasible(v, a), a > json_boundary(model.vehicle_class, v))
     above = np.array([40.5, 45.0, 60.0])
     assert model.infeasible(above, np.full(3, -5.0)).all()
@@ -120,7 +122,8 @@ def test_per_row_models_match_each_model_on_a_mixed_batch() -> None:
         np.testing.assert_array_equal(flags[rows], model.infeasible(v[rows], a[rows]))
         np.testing.assert_array_equal(g[rows], model.feasibility_boundary(v[rows]))
         assert (gpg[rows] == model.gallons_per_gram).all()
-    assert flags[v > 40].all() and 0 < flags.mean() < 1
+    v1 = np.isin(np.array(ENERGY_MODEL_IDS, dtype=object)[idx], V1_IDS)
+    assert flags[v1 & (v > 40)].all() and 0 < flags.mean() < 1
 
 
 def test_id_inputs_of_every_kind_give_the_same_codes() -> None:
@@ -137,7 +140,7 @@ def test_id_inputs_of_every_kind_give_the_same_codes() -> None:
 
 
 def test_unit_constants_are_the_documented_single_set() -> None:
-    units = RAW["unit_constants"]
+    units = UNITS
     assert METERS_PER_MILE == units["meters_per_mile"] == 1609.344
     assert FUELS["gasoline"].gal_per_h_per_g_per_s == units["gasoline_gal_per_h_per_g_per_s"] == 1.268
     assert FUELS["diesel"].gal_per_h_per_g_per_s == units["diesel_gal_per_h_per_g_per_s"] == 1.119
@@ -181,8 +184,9 @@ def test_no_coefficient_is_written_outside_the_data_file() -> None:
         return re.sub(r"\D", "", number).lstrip("0")[:10]
 
     digits = set()
-    for entry in RAW["models"].values():
-        for value in (*entry["coefficients"].values(), *entry["feasibility_boundary"].values()):
+    for family in sorted((DATA / "families").glob("*.json")):
+        entries = json.loads(family.read_text())["classes"].values()
+        for value in (v for entry in entries for v in entry["coefficients"].values()):
             lead = leading_digits(repr(float(value)).split("e")[0])
             if len(lead.rstrip("0")) >= 8:  # long fitted numbers only, not 0 or 40
                 digits.add(lead)

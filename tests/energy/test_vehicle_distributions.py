@@ -28,8 +28,8 @@ from wavebench.energy.distributions import (
 from wavebench.energy.fuel_models import ENERGY_MODEL_IDS, ENERGY_MODELS
 
 REPO = Path(__file__).resolve().parents[2]
-RAW = json.loads((REPO / "energy" / "data" / "pfm_v1.json").read_text())
-TABLE_1 = RAW["paper_table_1_human_vehicle_shares"]
+RAW = json.loads((REPO / "energy" / "data" / "families" / "pfm-v1.json").read_text())
+TABLE_1 = RAW["distributions"][0]["human"]
 FLEET = get_distribution("fleet-mix-v1")
 
 
@@ -53,10 +53,27 @@ def worst_share_error(distribution: VehicleDistribution, ids: list[str]) -> floa
     return max(abs(np.mean(models == m) - s) for m, s in distribution.human)
 
 
-def test_registry_lists_fleet_mix_first_then_one_per_class() -> None:
-    assert DISTRIBUTION_IDS[0] == "fleet-mix-v1"
-    assert DISTRIBUTION_IDS[1:] == tuple(f"all-{m.vehicle_class}" for m in ENERGY_MODELS.values())
-    assert len(DISTRIBUTIONS) == 8
+def test_registry_lists_each_family_fleet_mix_first_then_one_per_class() -> None:
+    v1 = [m for m in ENERGY_MODELS.values() if m.family == "pfm-v1"]
+    v2 = [m for m in ENERGY_MODELS.values() if m.family == "pfm-v2"]
+    assert ("fleet-mix-v1", *(f"all-{m.vehicle_class}" for m in v1),
+                                "fleet-mix@pfm-v2", *(f"all-{m.vehicle_class}@pfm-v2" for m in v2)) == DISTRIBUTION_IDS
+    assert len(DISTRIBUTIONS) == 8 + 7
+    # The 2023 family's ids name it, so none can be mistaken for a pfm-v1 one.
+    assert all(d.id.endswith("@pfm-v2") == (d.family == "pfm-v2") for d in DISTRIBUTIONS.values())
+
+
+def test_v2_fleet_mix_puts_table_1_shares_on_the_2023_classes() -> None:
+    mix = get_distribution("fleet-mix@pfm-v2")
+    assert dict(mix.human) == {"pfm-v2/compact-sedan": 0.2359, "pfm-v2/midsize-sedan": 0.3292,
+                               "pfm-v2/midsize-suv": 0.1756, "pfm-v2/light-duty-pickup": 0.1032,
+                               "pfm-v2/class4-pnd-truck": 0.1561}
+    assert mix.av == "pfm-v2/midsize-suv" and mix.truck == "pfm-v2/class8-tractor-trailer"
+    # The same vehicle ids land in the same share slots under both mixes.
+    ids = [f"human_{i}" for i in range(300)]
+    v1 = assign_models("fleet-mix-v1", ids, "human")
+    v2 = assign_models("fleet-mix@pfm-v2", ids, "human")
+    assert [m.replace("class3", "class4").split("/")[1] for m in v1] == [m.split("/")[1] for m in v2]
 
 
 def test_fleet_mix_uses_the_paper_table_1_shares() -> None:
@@ -66,7 +83,7 @@ def test_fleet_mix_uses_the_paper_table_1_shares() -> None:
                                  "pfm-v1/class3-pnd-truck": 0.1561}
     ids = [f"av_{i}" for i in range(50)] + [f"truck_{i}" for i in range(50)]
     models = assign_models("fleet-mix-v1", ids, ["av"] * 50 + ["truck"] * 50)
-    assert set(models[:50]) == {"pfm-v1/rav4-2019"} and RAW["cav_model"] == "rav4-2019"
+    assert set(models[:50]) == {"pfm-v1/rav4-2019"} and RAW["distributions"][0]["av"] == "rav4-2019"
     assert set(models[50:]) == {"pfm-v1/class8-tractor-trailer"}
 
 
@@ -85,7 +102,8 @@ def test_distribution_contract(distribution_id: str) -> None:
     assert set(models[1500:1600]) == {dist.av} and set(models[1600:]) == {dist.truck}
     if distribution_id.startswith("all-"):
         # all-<class>: every vehicle, CAVs and trucks included, is that one class.
-        assert set(models) == {f"pfm-v1/{distribution_id.removeprefix('all-')}"}
+        cls, _, family = distribution_id.removeprefix("all-").partition("@")
+        assert set(models) == {f"{family or 'pfm-v1'}/{cls}"} and dist.family == (family or "pfm-v1")
 
 
 @pytest.mark.parametrize("n", [1000, 2000, 5000])
@@ -160,7 +178,7 @@ def test_bad_input_is_refused_with_a_clear_message() -> None:
         assign_models("fleet-mix-v1", ["a", "b"], ["human"] * 3)
     with pytest.raises(ValueError, match="shares must sum to 1"):
         VehicleDistribution("x-v1", "x", (("pfm-v1/rav4-2019", 0.5),), "pfm-v1/rav4-2019", "pfm-v1/rav4-2019")
-    with pytest.raises(KeyError, match="pfm-v1/bicycle"):
-        VehicleDistribution("x-v1", "x", (("pfm-v1/bicycle", 1.0),), "pfm-v1/rav4-2019", "pfm-v1/rav4-2019")
+    # A distribution over a class its family lacks is refused when the family file loads
+    # (tests/energy/test_families.py).
     assert VEHICLE_TYPES == ("human", "av", "truck")
     assert assign_models("fleet-mix-v1", [], []).shape == (0,)
