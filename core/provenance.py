@@ -88,10 +88,14 @@ def scenario_hash(scenario: Scenario) -> str:
     """Content hash of a scenario's definition: any changed number gives another hash.
 
     Titles and descriptions are left out: rewording a scenario does not change the experiment.
+    A flat grade profile (the default) is left out too, so the hashes of the scenarios defined
+    before grade existed stay what they were; any other profile is part of the hash.
     """
     definition = dataclasses.asdict(scenario)
     for prose in ("title", "description", "tags"):
         definition.pop(prose, None)
+    if scenario.grade.flat:
+        definition.pop("grade", None)
     return content_hash(definition)
 
 

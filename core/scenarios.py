@@ -5,15 +5,26 @@ the part of the run the KPIs measure (warm-up, horizon, measured domain). Both e
 queries read these definitions; nothing else defines them. A changed number means a new id
 (``-v2``) so that old leaderboard rows stay comparable.
 
+A scenario may carry a road grade profile (:class:`GradeProfile`; flat by default). Grade is
+written into trajectories (``road_grade``) for energy models that use it; the car-following
+dynamics ignore it (the IDM has no grade term).
+
 Sources: Sugiyama et al. 2008 (ring); the seed paper, section 4, and the predecessor's
 I-210 and single-lane networks (reference section 5).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from wavebench.core.errors import NotFound
+
+#: [-] largest |grade| a profile may hold: 20 % is far steeper than any motorway (design maxima
+#: are about 4-6 %), so a slope given in degrees or percent by mistake (1.72, 3) is refused.
+MAX_GRADE = 0.2
 
 
 @dataclass(frozen=True)
@@ -38,6 +49,70 @@ class Segment:
 
 
 @dataclass(frozen=True)
+class GradeProfile:
+    """Road grade along the reference line, piecewise constant between breakpoints.
+
+    Grade is rise over run (dimensionless, ``0.03`` is 3 %), positive uphill in the direction of
+    travel. Breakpoint ``(start_k, grade_k)`` sets the grade on ``start_k <= x < start_{k+1}``
+    (the last one up to the road's end); upstream of the first breakpoint the road is flat. The
+    elevation is therefore continuous and piecewise linear, with a kink at each breakpoint: no
+    vertical curves, which keeps the profile exact and lets SUMO reproduce it with one straight
+    3-D line per stretch (SUMO's slope is constant along a straight lane geometry segment).
+    No breakpoints (the default) is a flat road.
+
+    Attributes:
+        breaks: ((start [m], grade [-]), ...) with strictly increasing starts >= 0 m and
+            |grade| <= :data:`MAX_GRADE`.
+    """
+
+    breaks: tuple[tuple[float, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        starts = [float(s) for s, _ in self.breaks]
+        grades = [float(g) for _, g in self.breaks]
+        if not all(math.isfinite(s) and s >= 0 for s in starts):
+            raise ValueError(f"GradeProfile: starts must be finite and >= 0 m, got {starts}")
+        if any(b <= a for a, b in zip(starts, starts[1:], strict=False)):
+            raise ValueError(f"GradeProfile: starts must increase strictly, got {starts}")
+        if not all(math.isfinite(g) and abs(g) <= MAX_GRADE for g in grades):
+            raise ValueError(f"GradeProfile: grades are rise over run with |grade| <= {MAX_GRADE}, got {grades}")
+
+    @property
+    def flat(self) -> bool:
+        """Whether the grade is 0 everywhere."""
+        return all(g == 0 for _, g in self.breaks)
+
+    def starts(self) -> np.ndarray:
+        """[m] the breakpoints' positions."""
+        return np.asarray([s for s, _ in self.breaks], dtype=float)
+
+    def at(self, x: np.ndarray | float) -> np.ndarray:
+        """[-] grade at positions ``x`` [m] (any shape; float64 of the same shape)."""
+        x = np.asarray(x, dtype=float)
+        if self.flat:
+            return np.zeros(x.shape)
+        grades = np.asarray([0.0, *(g for _, g in self.breaks)])
+        return grades[np.searchsorted(self.starts(), x, side="right")]
+
+    def elevation(self, x: np.ndarray | float) -> np.ndarray:
+        """[m] height above the road's upstream end (x = 0) at positions ``x`` [m]: the grade's integral."""
+        x = np.asarray(x, dtype=float)
+        if self.flat:
+            return np.zeros(x.shape)
+        starts = self.starts()
+        grades = np.asarray([g for _, g in self.breaks])
+        # Height at each breakpoint: the rises of the stretches before it.
+        base = np.concatenate(([0.0], np.cumsum(grades[:-1] * np.diff(starts))))
+        k = np.searchsorted(starts, x, side="right") - 1
+        kk = np.maximum(k, 0)
+        return np.where(k >= 0, base[kk] + grades[kk] * (x - starts[kk]), 0.0)
+
+
+#: The default profile: a flat road.
+FLAT = GradeProfile()
+
+
+@dataclass(frozen=True)
 class Scenario:
     """One standard scenario.
 
@@ -56,6 +131,8 @@ class Scenario:
         horizon: [s] measured time after the warm-up.
         domain: [m] (x_min, x_max) of the measured domain along the reference line.
         vehicle_length: [m] length of every vehicle.
+        grade: road grade along the reference line (:class:`GradeProfile`); flat by default, and a
+            ring must be flat. Written into trajectories as ``road_grade``; the dynamics ignore it.
     """
 
     id: str
@@ -73,6 +150,7 @@ class Scenario:
     entry_speed: float = 0.0
     vehicle_length: float = 5.0
     tags: tuple[str, ...] = field(default_factory=tuple)
+    grade: GradeProfile = FLAT
 
     def __post_init__(self) -> None:
         if self.kind not in ("ring", "road"):
@@ -88,6 +166,12 @@ class Scenario:
         lo, hi = self.domain
         if not (0 <= lo < hi <= self.length + 1e-9):
             raise ValueError(f"Scenario {self.id!r}: domain {self.domain} must lie inside [0, {self.length}] m")
+        if not self.grade.flat:
+            if self.kind == "ring":
+                raise ValueError(f"Scenario {self.id!r}: a ring must be flat (its elevation could not close)")
+            if self.grade.breaks[-1][0] >= self.length:
+                raise ValueError(f"Scenario {self.id!r}: grade breakpoints must lie before the road's end "
+                                 f"({self.length} m)")
 
     @property
     def length(self) -> float:
@@ -111,6 +195,14 @@ class Scenario:
 _GHOST = 573.0  # [m] predecessor's upstream ghost edge on I-210
 _I210_MAIN = 1808.0  # [m] the stretch between ghost edge and downstream edge
 _I210_SLOW = 200.0  # [m] downstream edge capped at 5 m/s: the congestion source
+
+# The hill: highway-1lane-v1's road and demand with its 2500 m at 30 m/s split into stretches
+# of one grade each, so SUMO gets one straight 3-D edge per stretch (network.py).
+_HILL_FOOT = 600.0  # [m] flat approach before the climb
+_HILL_RAMP = 500.0  # [m] length of the climb and of the descent
+_HILL_CREST = 200.0  # [m] flat top between them
+_HILL_EXIT = 700.0  # [m] flat run-out before the bottleneck
+_HILL_GRADE = 0.03  # [-] 3 %: a common motorway grade (design maxima are about 4-6 %)
 
 SCENARIOS: dict[str, Scenario] = {
     s.id: s
@@ -153,6 +245,40 @@ SCENARIOS: dict[str, Scenario] = {
             tags=("highway",),
         ),
         Scenario(
+            id="hill-1lane-v1",
+            title="Single-lane highway over a 3 % hill, with a downstream bottleneck",
+            description=(
+                "highway-1lane-v1's road and demand over a hill: 600 m flat, 500 m up at 3 % "
+                "(15 m rise), a 200 m flat crest, 500 m down at 3 %, 700 m flat, then the 300 m "
+                "boundary cell at 6 m/s that backs traffic up; 2215 veh/h enter at 24.1 m/s. "
+                "Measured on 500 m < x < 2300 m, which holds both slopes. The dynamics ignore grade, "
+                "so the traffic is highway-1lane-v1's and only the written road_grade differs."
+            ),
+            kind="road",
+            segments=(
+                Segment("approach", _HILL_FOOT, 30.0),
+                Segment("uphill", _HILL_RAMP, 30.0),
+                Segment("crest", _HILL_CREST, 30.0),
+                Segment("downhill", _HILL_RAMP, 30.0),
+                Segment("exit", _HILL_EXIT, 30.0),
+                Segment("bottleneck", 300.0, 6.0),
+            ),
+            lanes=1,
+            inflow_veh_per_hour_per_lane=2215.0,
+            entry_speed=24.1,
+            dt=0.4,
+            warmup=600.0,
+            horizon=900.0,
+            domain=(500.0, 2300.0),
+            tags=("highway", "hill"),
+            grade=GradeProfile((
+                (_HILL_FOOT, _HILL_GRADE),
+                (_HILL_FOOT + _HILL_RAMP, 0.0),
+                (_HILL_FOOT + _HILL_RAMP + _HILL_CREST, -_HILL_GRADE),
+                (_HILL_FOOT + 2 * _HILL_RAMP + _HILL_CREST, 0.0),
+            )),
+        ),
+        Scenario(
             id="i210-5lane-v1",
             title="I-210 westbound, 5 lanes, no ramps (seed paper)",
             description=(
@@ -178,6 +304,19 @@ SCENARIOS: dict[str, Scenario] = {
         ),
     )
 }
+
+
+def grade_at(scenario: Scenario, x: np.ndarray | float) -> np.ndarray:
+    """[-] road grade (rise over run, positive uphill downstream) of ``scenario`` at positions ``x`` [m].
+
+    Vectorised over numpy arrays of any shape; 0 everywhere on a flat scenario.
+    """
+    return scenario.grade.at(x)
+
+
+def elevation_at(scenario: Scenario, x: np.ndarray | float) -> np.ndarray:
+    """[m] height of ``scenario``'s road above its upstream end at positions ``x`` [m]."""
+    return scenario.grade.elevation(x)
 
 
 class UnknownScenario(NotFound):

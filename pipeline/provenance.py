@@ -5,7 +5,8 @@ carries a ``wavebench.run`` record (:mod:`wavebench.core.provenance`). At submis
 :func:`resolve` merges it with the fields a submitter typed: a field the file carries may be left
 out, and one that contradicts the file is refused with both values named. After conversion,
 :func:`scenario_fit` checks that the trajectory fits the scenario it was submitted to (time step,
-lanes, edges, extent), so a ring run cannot be ranked on I-210.
+lanes, edges, extent, and on a scenario with grade the written grade), so a ring run cannot be
+ranked on I-210.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import duckdb
 
 from wavebench.core import provenance
 from wavebench.core.errors import InvalidInput, Problem
-from wavebench.core.scenarios import Scenario, UnknownScenario, get_scenario
+from wavebench.core.scenarios import GradeProfile, Scenario, UnknownScenario, get_scenario
 
 #: Controller names that declare the all-human baseline (a record says ``controller: null``).
 BASELINE_NAMES = frozenset({"idm", "none", "baseline", "human", "uncontrolled"})
@@ -34,6 +35,15 @@ FROM_RECORD: dict[str, str] = {
 EXTENT_SLACK_M = 20.0
 #: [s] how far the data's time step may differ from the scenario's.
 STEP_TOLERANCE_S = 1e-6
+#: [m] window around a sample's ``x`` in which its ``road_grade`` may take any grade of the
+#: scenario's profile: upstream a vehicle's length and more (SUMO's slope is the chord from the back
+#: bumper to the front one, so it ramps over one vehicle length past each breakpoint), downstream a
+#: little for rounding of positions.
+GRADE_WINDOW_UP_M, GRADE_WINDOW_DOWN_M = 10.0, 2.0
+#: [-] how far ``road_grade`` may lie outside the grades of that window: well above rounding (SUMO's
+#: XML/CSV FCD writes slope to 0.01 deg, 1.7e-4 of grade; netconvert elevations to 0.01 m) and well
+#: below a 3 % grade, so a slope left in degrees or a flipped sign does not fit.
+GRADE_TOLERANCE = 0.005
 
 
 def _same_number(a: Any, b: Any) -> bool:
@@ -119,6 +129,39 @@ def read_record(path, filename: str) -> dict[str, Any] | None:
         raise InvalidInput(str(exc), [Problem(str(exc), file=filename, column=provenance.KEY)]) from None
 
 
+def _grade_sql(profile: GradeProfile, x: str) -> str:
+    """SQL for the profile's grade at the position expression ``x`` (see ``GradeProfile.at``)."""
+    whens = " ".join(f"WHEN {x} >= {float(s)!r} THEN {float(g)!r}" for s, g in reversed(profile.breaks))
+    return f"(CASE {whens} ELSE 0.0 END)"
+
+
+def _grade_fit(con: duckdb.DuckDBPyConnection, parquet: str, scenario: Scenario, filename: str) -> list[Problem]:
+    """Whether a file's ``road_grade`` follows ``scenario``'s grade profile (a scenario with grade only).
+
+    A file that writes no grade (0 everywhere, the contract's "absent") is not judged. Otherwise
+    each sample's grade must lie within :data:`GRADE_TOLERANCE` of the grades the profile takes on
+    ``[x - GRADE_WINDOW_UP_M, x + GRADE_WINDOW_DOWN_M]``.
+    """
+    profile = scenario.grade
+    up, down = f"(x - {GRADE_WINDOW_UP_M!r})", f"(x + {GRADE_WINDOW_DOWN_M!r})"
+    inside = [f"CASE WHEN {float(s)!r} > {up} AND {float(s)!r} <= {down} THEN {float(g)!r} END"
+              for s, g in profile.breaks]
+    terms = ", ".join([_grade_sql(profile, up), *inside])
+    bad, n, x, grade, expected = con.execute(
+        f"WITH g AS (SELECT x, road_grade, least({terms}) AS lo, greatest({terms}) AS hi, "
+        f"{_grade_sql(profile, 'x')} AS expected FROM read_parquet(?)), "
+        f"m AS (SELECT * FROM g WHERE road_grade NOT BETWEEN lo - {GRADE_TOLERANCE!r} AND hi + {GRADE_TOLERANCE!r}) "
+        "SELECT (SELECT count(*) FROM m), (SELECT count(*) FROM g WHERE road_grade <> 0), "
+        "x, road_grade, expected FROM (SELECT 1) LEFT JOIN (SELECT * FROM m ORDER BY abs(road_grade - expected) DESC, x LIMIT 1) ON true",
+        [parquet]).fetchone()
+    if not n or not bad:
+        return []
+    return [Problem(f"road_grade does not follow scenario {scenario.id}'s grade profile in {bad} rows, worst "
+                    f"{grade:g} at x = {x:.1f} m where the road's grade is {expected:g} (grade is rise over run, "
+                    "positive uphill; SUMO's slope in degrees becomes tan(slope))",
+                    file=filename, column="road_grade")]
+
+
 def scenario_fit(con: duckdb.DuckDBPyConnection, parquet: str, scenario: Scenario, step: float | None,
                  filename: str) -> list[Problem]:
     """Whether a converted trajectory fits ``scenario``: what did not fit, or nothing.
@@ -126,7 +169,8 @@ def scenario_fit(con: duckdb.DuckDBPyConnection, parquet: str, scenario: Scenari
     Checks the time step (against ``scenario.dt``), lanes (``lane_id < scenario.lanes``), edges
     (every non-empty ``edge_id`` is a segment of the scenario, or one of its parts ``<segment>_<k>``
     as SUMO names a ring's edges) and the extent of ``x``: within the road (a ring's circumference),
-    and on a road reaching the measured domain's downstream end.
+    and on a road reaching the measured domain's downstream end; on a scenario with a grade profile,
+    a ``road_grade`` that is written (not 0 everywhere) must follow it (:func:`_grade_fit`).
     """
     problems: list[Problem] = []
     if step is not None and abs(step - scenario.dt) > STEP_TOLERANCE_S:
@@ -154,4 +198,6 @@ def scenario_fit(con: duckdb.DuckDBPyConnection, parquet: str, scenario: Scenari
         elif scenario.kind == "road" and hi < scenario.domain[1]:
             problems.append(Problem(f"positions reach only {hi:.1f} m but scenario {scenario.id}'s measured domain "
                                     f"ends at {scenario.domain[1]:g} m", file=filename, column="x"))
+    if not scenario.grade.flat:
+        problems.extend(_grade_fit(con, parquet, scenario, filename))
     return problems

@@ -4,7 +4,7 @@ The engine hands over, every step, the few arrays it already holds (see
 :meth:`wavebench.sim.engine.Engine.rows`): identifiers as integer codes, neighbours' codes and speeds, the
 gap, segment, lane, odometer, CAV flag and the command stages. The recorder copies them into
 preallocated buffers and derives everything else once per chunk, over the whole chunk at once:
-the time stamps, ``y``, ``road_grade``, ``leader_rel_speed``, ``relative_position`` and the
+the time stamps, ``y``, ``road_grade`` (the scenario's grade at ``x``), ``leader_rel_speed``, ``relative_position`` and the
 string columns (Arrow dictionaries over the vehicle names, segment ids and vehicle types, so no
 Python string is built per row). At ~1000 rows per step the per-step Python work, not the copying,
 is what costs, so the per-step part is kept to one slice assignment per array. Memory is bounded
@@ -100,7 +100,7 @@ class Recorder:
             "leader_id": dictionary_column(b["leader_id"], dictionary),
             "follower_id": dictionary_column(b["follower_id"], dictionary),
             "leader_rel_speed": b["leader_speed"] - b["speed"],
-            "road_grade": np.zeros(self._rows),
+            "road_grade": road.grade.at(b["x"]),  # the scenario's profile; 0 on a flat road
             "edge_id": dictionary_column(seg, self.edges),
             "lane_id": b["lane_id"],
             "distance": b["distance"],

@@ -11,6 +11,9 @@ but a lower limit further downstream is anticipated. The *anticipated limit* at 
 the highest speed from which braking at ``b_ant`` reaches each downstream limit by the start of
 its segment. Human drivers use it as their IDM desired speed ``v0``, so they slow down before a
 slow segment instead of at its entrance; the queue that forms there backs upstream as a jam.
+
+Grade (:class:`wavebench.core.scenarios.GradeProfile`) is carried for the trajectory's
+``road_grade`` only: no car-following model here has a grade term, so it does not change motion.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wavebench.core.scenarios import Scenario
+from wavebench.core.scenarios import FLAT, GradeProfile, Scenario
 
 #: [m] lateral distance between lane centres.
 LANE_WIDTH_M = 3.2
@@ -40,6 +43,7 @@ class Road:
         lane_width: [m] lateral distance between lanes.
         reach_sq: [m^2/s^2] per segment, min over the segments downstream of it of
             ``limit^2 + 2 b_ant start`` (``inf`` for the last one); see :meth:`anticipated_limit`.
+        grade: the scenario's grade profile (written as ``road_grade``; not used by the dynamics).
     """
 
     length: float
@@ -51,6 +55,7 @@ class Road:
     reach_sq: np.ndarray
     anticipation_decel: float = 1.0  # [m/s^2] comfortable braking towards a lower limit ahead
     lane_width: float = LANE_WIDTH_M  # [m]
+    grade: GradeProfile = FLAT  # [-] rise over run along x
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, anticipation_decel: float = 1.0) -> Road:
@@ -73,6 +78,7 @@ class Road:
             edge_ids=tuple(s.id for s in scenario.segments),
             reach_sq=reach_sq,
             anticipation_decel=float(anticipation_decel),
+            grade=scenario.grade,
         )
 
     def segment_index(self, x: np.ndarray) -> np.ndarray:

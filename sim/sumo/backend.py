@@ -6,7 +6,8 @@ subscriptions under libsumo):
 0. name the vehicles SUMO inserted in this step, in entry order, and choose the CAVs among them
    (:class:`wavebench.sim.sumo.demand.EntryNames`, the numpy engine's rule); CAVs keep their lane
    (lane-change mode 0) unless ``engine.cav_lane_change=1``, as in the numpy engine;
-1. read speed, lane index, lane position, edge and odometer;
+1. read speed, lane index, lane position, edge and odometer (and, on a road with grade, the
+   slope, written as ``road_grade`` = tan(slope); it does not enter the dynamics);
 2. find leaders and followers ourselves, vectorised: sort by (lane index, reference-line
    position); the next vehicle in the same lane is the leader (wrapping around on a ring). That
    is what SUMO's ``getLeader`` returns on these networks (one lane index across all edges), at a
@@ -221,6 +222,7 @@ def _loop(ls: Any, scenario: Scenario, network: Network, demand: Demand, names: 
     n_steps = int(round(total / dt))
     ring = network.kind == "ring"
     ring_length = network.length if ring else None
+    flat = scenario.grade.flat
     length = scenario.vehicle_length
     lane_y = np.asarray(network.lane_y)
     # Humans anticipate a lower limit downstream exactly as in the numpy engine.
@@ -271,6 +273,9 @@ def _loop(ls: Any, scenario: Scenario, network: Network, demand: Demand, names: 
         pos = np.fromiter(map(veh.getLanePosition, ids), float, n)
         odo = np.fromiter(map(veh.getDistance, ids), float, n)
         edges = list(map(veh.getRoadID, ids))
+        # SUMO's slope is the lane geometry's angle in degrees (positive uphill); read only on a
+        # road with grade, where the network is laid out in 3-D (network.py).
+        grade = None if flat else np.tan(np.radians(np.fromiter(map(veh.getSlope, ids), float, n)))
         s = np.fromiter((network.offsets[e] for e in edges), float, n) + pos
         seg = np.fromiter((segment_of[e] for e in edges), np.int64, n)
         limit = road.limits[seg]
@@ -288,7 +293,7 @@ def _loop(ls: Any, scenario: Scenario, network: Network, demand: Demand, names: 
             rel_speed=np.where(has_leader, dv, np.nan),
             accel_raw=last_cmd[0, k], accel_noise=last_cmd[1, k], accel_failsafe=last_cmd[2, k],
             accel_noise_failsafe=last_cmd[3, k], realized=(v - prev_speed[k]) / dt,
-            edges=edges, lane=lane, distance=odo, lane_pos=pos, is_cav=is_cav,
+            edges=edges, lane=lane, distance=odo, lane_pos=pos, is_cav=is_cav, grade=grade,
         ).columns())
         rows += n
 

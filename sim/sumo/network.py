@@ -10,6 +10,10 @@ ring it offsets the lane centre line 1.6 m outwards (half a lane width, ``spread
 so a 230 m ring came out as 4 x 59.83 + 4 x 0.15 = 239.9 m of lane. With ``spreadType="center"``,
 an explicit ``length`` per edge and ``--no-internal-links`` the lanes add up to exactly the
 scenario's length, which :func:`build_network` checks by reading the lanes back with sumolib.
+
+A road with a grade profile is laid out in 3-D: nodes (and shape points at grade breakpoints)
+carry their elevation as ``z``, so SUMO computes each vehicle's slope. The explicit ``length`` is
+the run along x, so lane positions stay reference-line distances.
 """
 
 from __future__ import annotations
@@ -20,7 +24,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from wavebench.core.scenarios import Scenario
+import numpy as np
+
+from wavebench.core.scenarios import Scenario, elevation_at
 
 #: Edges a ring is split into; more than one so SUMO has junctions to route a circular route over.
 RING_EDGES = 4
@@ -74,14 +80,29 @@ def _fmt(x: float) -> str:
 
 
 def _road_xml(scenario: Scenario) -> tuple[str, str]:
-    """Plain node and edge XML for a straight road along the x axis."""
+    """Plain node and edge XML for a straight road along the x axis.
+
+    On a road with grade, every node gets its elevation as ``z`` (the profile's integral,
+    :func:`wavebench.core.scenarios.elevation_at`), and an edge containing a grade breakpoint gets a
+    3-D ``shape`` through it, so each stretch of one grade is one straight segment of the lane
+    geometry, along which SUMO's slope is constant (``atan(rise / run)``, in degrees).
+    """
     starts = (*scenario.segment_starts(), scenario.length)
-    nodes = [f'  <node id="n{i}" x="{_fmt(x)}" y="0"/>' for i, x in enumerate(starts)]
-    edges = [
-        f'  <edge id={quoteattr(s.id)} from="n{i}" to="n{i + 1}" numLanes="{scenario.lanes}" '
-        f'speed="{s.speed_limit}" length="{_fmt(s.length)}"/>'
-        for i, s in enumerate(scenario.segments)
-    ]
+    flat = scenario.grade.flat
+    z = elevation_at(scenario, np.asarray(starts))
+    heights = [""] * len(starts) if flat else [f' z="{_fmt(h)}"' for h in z]
+    nodes = [f'  <node id="n{i}" x="{_fmt(x)}" y="0"{heights[i]}/>' for i, x in enumerate(starts)]
+    breaks = scenario.grade.starts()
+    edges = []
+    for i, s in enumerate(scenario.segments):
+        inner = breaks[(breaks > starts[i]) & (breaks < starts[i + 1])]
+        shape = ""
+        if inner.size:
+            xs = np.concatenate(([starts[i]], inner, [starts[i + 1]]))
+            shape = ' shape="' + " ".join(f"{_fmt(x)},0,{_fmt(h)}" for x, h in
+                                          zip(xs, elevation_at(scenario, xs), strict=True)) + '"'
+        edges.append(f'  <edge id={quoteattr(s.id)} from="n{i}" to="n{i + 1}" numLanes="{scenario.lanes}" '
+                     f'speed="{s.speed_limit}" length="{_fmt(s.length)}"{shape}/>')
     return "<nodes>\n" + "\n".join(nodes) + "\n</nodes>\n", "<edges>\n" + "\n".join(edges) + "\n</edges>\n"
 
 

@@ -35,6 +35,8 @@ class StepRows:
         distance: [m] odometer since insertion.
         lane_pos: [m] position along the current edge.
         is_cav: whether the vehicle is a CAV.
+        grade: [-] road grade (rise over run) under each vehicle, from SUMO's slope; None on a
+            flat road (written as 0).
     """
 
     t: float
@@ -56,6 +58,7 @@ class StepRows:
     distance: np.ndarray
     lane_pos: np.ndarray
     is_cav: np.ndarray
+    grade: np.ndarray | None = None
 
     def columns(self) -> dict[str, np.ndarray]:
         """The step as contract columns; ``source_id`` and ``run_id`` are left out (set on upload)."""
@@ -80,7 +83,7 @@ class StepRows:
             "target_accel_with_noise_no_failsafe": self.accel_noise,
             "target_accel_no_noise_with_failsafe": self.accel_failsafe,
             "realized_accel": self.realized,
-            "road_grade": np.zeros(n),
+            "road_grade": np.zeros(n) if self.grade is None else self.grade,
             "edge_id": np.asarray(self.edges, dtype=object),
             "lane_id": self.lane.astype(np.int32),
             "distance": self.distance,

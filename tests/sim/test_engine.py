@@ -18,7 +18,7 @@ from wavebench.sim.run import simulate
 from wavebench.sim.trajectory import TrajectoryWriter, dictionary_column, read_table
 
 #: Short runs: long enough for rings to interact and roads to fill past their first segment.
-SHORT = {"ring-22-v1": 60.0, "highway-1lane-v1": 150.0, "i210-5lane-v1": 120.0}
+SHORT = {"ring-22-v1": 60.0, "highway-1lane-v1": 150.0, "hill-1lane-v1": 150.0, "i210-5lane-v1": 120.0}
 
 
 @pytest.mark.parametrize("scenario_id", sorted(SCENARIOS))
