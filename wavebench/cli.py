@@ -21,6 +21,7 @@ COMMANDS = (
     "serve",
     "worker",
     "reprocess",
+    "energy",
     "token",
     "study",
     "demo",

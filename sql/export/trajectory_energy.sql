@@ -13,9 +13,9 @@ SELECT
     t.*,
     m.distribution_id,
     m.model_id,
-    CASE WHEN s.vehicle_key IS NOT NULL THEN wb_fuel_rate_gps(m.model_id, s.speed, s.accel) END AS fuel_rate_gps,
-    CASE WHEN s.vehicle_key IS NOT NULL THEN wb_power_w(m.model_id, s.speed, s.accel) END AS power_w,
-    CASE WHEN s.vehicle_key IS NOT NULL THEN wb_infeasible(m.model_id, s.speed, s.accel) END AS infeasible
+    CASE WHEN s.vehicle_key IS NOT NULL THEN wb_fuel_rate_gps(m.model_id, s.speed, s.accel, s.grade) END AS fuel_rate_gps,
+    CASE WHEN s.vehicle_key IS NOT NULL THEN wb_power_w(m.model_id, s.speed, s.accel, s.grade) END AS power_w,
+    CASE WHEN s.vehicle_key IS NOT NULL THEN wb_infeasible(m.model_id, s.speed, s.accel, s.grade) END AS infeasible
 FROM trajectory_source AS t
 LEFT JOIN vehicle_models AS m ON m.id = t.id AND m.distribution_id = $distribution_id
 LEFT JOIN measured_samples AS s ON s.vehicle_key = hash(t.id) AND s.time_step = t.time_step

@@ -15,7 +15,7 @@
 -- Params:  $dt_s [s] the run's step (run_extent), $min_distance_m [m], $min_samples [-],
 --          $meters_per_mile [m/mile].
 WITH sample_energy AS (
-    SELECT vehicle_key, time_step, speed, accel, wb_sample_energy(speed, accel) AS e
+    SELECT vehicle_key, time_step, speed, accel, grade, wb_sample_energy(speed, accel, grade) AS e
     FROM measured_samples
 ),
 per_vehicle AS (
@@ -26,6 +26,7 @@ per_vehicle AS (
         vehicle_key,
         arg_max(speed, time_step) AS last_speed,
         arg_max(accel, time_step) AS last_accel,
+        arg_max(grade, time_step) AS last_grade,
         struct_pack(
             fuel_rate_sum_gps := sum(COLUMNS(e.*).fuel_rate_gps),
             infeasible_samples := count_if(COLUMNS(e.*).infeasible)
@@ -34,7 +35,7 @@ per_vehicle AS (
     GROUP BY vehicle_key
 ),
 per_model AS (
-    UNPIVOT per_vehicle ON COLUMNS(* EXCLUDE (vehicle_key, last_speed, last_accel)) INTO NAME model_id VALUE energy
+    UNPIVOT per_vehicle ON COLUMNS(* EXCLUDE (vehicle_key, last_speed, last_accel, last_grade)) INTO NAME model_id VALUE energy
 ),
 gallons AS (
     SELECT
@@ -47,7 +48,7 @@ gallons AS (
         SELECT
             vehicle_key,
             model_id,
-            (energy.fuel_rate_sum_gps - wb_fuel_rate_gps(model_id, last_speed, last_accel)) * $dt_s AS fuel_g,
+            (energy.fuel_rate_sum_gps - wb_fuel_rate_gps(model_id, last_speed, last_accel, last_grade)) * $dt_s AS fuel_g,
             energy.infeasible_samples AS infeasible_samples
         FROM per_model
     )

@@ -22,7 +22,7 @@ WITH sample_power AS (
         s.accel,
         s.lane_id,
         s.edge_key,
-        wb_power_w(m.model_id, s.speed, s.accel) AS power_w
+        wb_power_w(m.model_id, s.speed, s.accel, s.grade) AS power_w
     FROM measured_samples AS s
     JOIN vehicle_models AS m ON m.vehicle_key = s.vehicle_key
     WHERE m.distribution_id = $distribution_id

@@ -22,8 +22,8 @@ SELECT
     s.x,
     s.speed,
     s.accel,
-    wb_fuel_rate_gps(m.model_id, s.speed, s.accel) AS fuel_rate_gps,
-    wb_power_w(m.model_id, s.speed, s.accel) AS power_w,
-    wb_infeasible(m.model_id, s.speed, s.accel) AS infeasible
+    wb_fuel_rate_gps(m.model_id, s.speed, s.accel, s.grade) AS fuel_rate_gps,
+    wb_power_w(m.model_id, s.speed, s.accel, s.grade) AS power_w,
+    wb_infeasible(m.model_id, s.speed, s.accel, s.grade) AS infeasible
 FROM measured_samples AS s
 JOIN vehicle_model_set AS m ON m.vehicle_key = s.vehicle_key

@@ -1,6 +1,7 @@
 -- measured_samples: the samples the KPIs measure, with the acceleration the energy models see.
 -- Purpose: drop the warm-up, the end beyond the horizon and everything outside the measured
 --          domain once, early, so every later relation reads only what it measures.
+--          The road grade goes to the energy models in radians (atan of the file's rise over run).
 --          The denoised acceleration is the first present of the noise-free commands, then the
 --          realised one (schema DENOISED_ACCEL_PREFERENCE): sensor and actuator noise must not
 --          inflate fuel.
@@ -19,6 +20,8 @@ SELECT
     x,
     speed,
     coalesce(target_accel_no_noise_with_failsafe, target_accel_no_noise_no_failsafe, realized_accel) AS accel,
+    -- The energy models take the grade as an angle [rad]; road_grade is rise over run.
+    atan(coalesce(road_grade, 0.0)) AS grade,
     headway,
     CASE WHEN leader_id IS NOT NULL THEN hash(leader_id) END AS leader_key,
     leader_rel_speed,

@@ -15,8 +15,9 @@ from wavebench.core.errors import TrajectoryError
 from wavebench.core.scenarios import get_scenario
 from wavebench.core.trajectory import SCHEMA
 from wavebench.core.units import METERS_PER_MILE
-from wavebench.energy.distributions import assign_models
+from wavebench.energy.distributions import DISTRIBUTIONS, assign_models
 from wavebench.energy.fuel_models import (
+    ENERGY_VERSION,
     fuel_rate_by_model,
     gallons_per_gram,
     infeasible_by_model,
@@ -26,7 +27,7 @@ from wavebench.pipeline.kpis import QUERY_VERSION, RUN_ORDER, KpiParams, compute
 from wavebench.sim.controllers.follower_stopper import FollowerStopperParams, thresholds
 
 DT = 0.4  # [s]
-CHECKS = json.loads((Path(__file__).resolve().parents[2] / "energy" / "data" / "pfm_v1.json").read_text())["checks"]
+CHECKS = json.loads((Path(__file__).resolve().parents[2] / "energy" / "data" / "families" / "pfm-v1.json").read_text())["checks"]
 
 
 def vehicle(vid: str, t: np.ndarray, x: np.ndarray, v: np.ndarray, *, a: np.ndarray | None = None,
@@ -70,7 +71,7 @@ def cruise(vid: str, speed: float, steps: int, x0: float = 0.0, t0: float = 0.0,
 
 
 def test_constant_speed_mpg_is_the_models_mpg_and_the_published_check(tmp_path):
-    check = next(r for r in CHECKS["rows"] if r["model"] == "compact-sedan" and "mpg" in r)
+    check = next(r for r in CHECKS if r["class"] == "compact-sedan" and "mpg" in r)
     v = float(check["v"])
     result = compute_kpis(write_run(tmp_path / "run.parquet", cruise("human_1", v, 60)))
     fuel_gps = float(fuel_rate_by_model(["pfm-v1/compact-sedan"], np.array([v]), np.array([0.0]))[0])
@@ -78,13 +79,13 @@ def test_constant_speed_mpg_is_the_models_mpg_and_the_published_check(tmp_path):
     got = result.summary["fuel_economy_mpg"]["all-compact-sedan"]
     assert got == pytest.approx(expected, rel=1e-9)
     assert round(got, 2) == check["mpg"]
-    assert fuel_gps == pytest.approx(check["fuel_g_per_s"], abs=1e-6)
+    assert fuel_gps == pytest.approx(check["fuel_rate_gps"], abs=1e-6)
     assert result.summary["vehicles_counted"] == 1
     assert result.summary["avg_speed_m_per_s"] == pytest.approx(v)
     assert result.summary["distance_weighted_speed_m_per_s"] == pytest.approx(v)
     assert result.summary["vmt_miles"] == pytest.approx(v * 59 * DT / METERS_PER_MILE)
     assert result.query_version == QUERY_VERSION == result.summary["query_version"]
-    assert result.energy_version == "pfm-v1"
+    assert result.energy_version == ENERGY_VERSION and ENERGY_VERSION.startswith("pfm-v1.")
 
 
 def test_stop_and_go_fuel_integrates_rate_over_steps_and_costs_more_than_cruising(tmp_path):
@@ -152,13 +153,13 @@ def test_local_fuel_economy_keeps_cavs_and_their_direct_followers(tmp_path):
 
 
 def test_infeasible_samples_follow_the_published_check(tmp_path):
-    check = next(r for r in CHECKS["rows"] if r.get("infeasible"))
+    check = next(r for r in CHECKS if r.get("infeasible"))
     steps = 20
     t = np.arange(steps) * DT
     hard = vehicle("truck_1", t, check["v"] * t, np.full(steps, float(check["v"])),
                    a=np.full(steps, float(check["a"])), vehicle_type="truck")
     result = compute_kpis(write_run(tmp_path / "run.parquet", hard))
-    assert result.summary["percent_infeasible"][f"all-{check['model']}"] == pytest.approx(100.0)
+    assert result.summary["percent_infeasible"][f"all-{check['class']}"] == pytest.approx(100.0)
     assert result.summary["percent_infeasible"]["all-compact-sedan"] < 100.0
 
 
@@ -322,7 +323,7 @@ def test_each_vehicle_gets_every_models_fuel_and_infeasible_count_as_the_python_
         fleet.append(vehicle(f"{kind}_{k}", t, x, v, a=a, vehicle_type=kind, lane=k))
     result = compute_kpis(write_run(tmp_path / "run.parquet", *fleet))
     rows = result.tables["vehicle_energy"].to_pylist()
-    assert len(rows) == 4 * 8
+    assert len(rows) == 4 * len(DISTRIBUTIONS)
     by_vehicle = {f["id"][0]: f for f in fleet}
     fleet_mix = {r["id"]: r["model_id"] for r in rows if r["distribution_id"] == "fleet-mix-v1"}
     assert fleet_mix == dict(zip(by_vehicle, assign_models("fleet-mix-v1", list(by_vehicle),
