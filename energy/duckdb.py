@@ -88,13 +88,32 @@ def _macro(name: str, *overloads: str) -> str:
     return f"CREATE OR REPLACE TEMP MACRO {name}" + ",\n".join(overloads)
 
 
+def _staged(m: EnergyModel, staged: bool) -> Any:
+    """The model's a_max as the field of the ``amax`` argument (staged), or None (inline)."""
+    return SqlExpr(f"amax[{_quote(m.id)}]") if staged and m.form.stages_max_accel else None
+
+
 def _sample_energy(args: tuple[str, ...], g: Any) -> str:
-    """An overload of ``wb_sample_energy``: fuel rate and infeasible flag under every model at once."""
+    """An overload of ``wb_sample_energy``: fuel rate and infeasible flag under every model at once.
+
+    With a fourth argument ``amax`` (the struct ``wb_sample_max_accel(v, g)`` returns, computed in
+    an earlier projection) the forms that use a_max several times read it from there.
+    """
+    staged = "amax" in args
     fields = ",\n".join(
-        f"        {_quote(m.id)}: {{'fuel_rate_gps': {sql_result(m.form.fuel_rate(m.params, _V, _A, g, SQL))}, "
-        f"'infeasible': {sql_result(m.form.infeasible(m.params, _V, _A, g, SQL))}}}"
+        f"        {_quote(m.id)}: {{'fuel_rate_gps': "
+        f"{sql_result(m.form.fuel_rate(m.params, _V, _A, g, SQL, _staged(m, staged)))}, "
+        f"'infeasible': {sql_result(m.form.infeasible(m.params, _V, _A, g, SQL, _staged(m, staged)))}}}"
         for m in ENERGY_MODELS.values())
-    return f"({', '.join(args)}) AS CASE\n    WHEN {_null_guard(args)} THEN NULL\n    ELSE {{\n{fields}\n    }}\nEND"
+    guard = _null_guard(tuple(x for x in args if x != "amax"))
+    return f"({', '.join(args)}) AS CASE\n    WHEN {guard} THEN NULL\n    ELSE {{\n{fields}\n    }}\nEND"
+
+
+def _sample_max_accel() -> str:
+    """``wb_sample_max_accel(v, g)``: a_max of every model whose form stages it, one struct field each."""
+    staged = [m for m in ENERGY_MODELS.values() if m.form.stages_max_accel]
+    fields = ", ".join(f"{_quote(m.id)}: {sql_result(_boundary(m, _G))}" for m in staged) or "'none': NULL::DOUBLE"
+    return f"(v, g) AS CASE WHEN v IS NULL OR g IS NULL THEN NULL ELSE {{{fields}}} END"
 
 
 def _fuel(m: EnergyModel, g: Any) -> Any:
@@ -123,7 +142,9 @@ def macro_statements() -> tuple[str, ...]:
         _macro("wb_feasibility_boundary", _per_model(v, lambda m: _boundary(m, _FLAT)),
                _per_model(vg, lambda m: _boundary(m, _G))),
         _macro("wb_gallons_per_gram", _per_model(("model_id",), lambda m: m.gallons_per_gram)),
-        _macro("wb_sample_energy", _sample_energy(("v", "a"), _FLAT), _sample_energy(("v", "a", "g"), _G)),
+        _macro("wb_sample_energy", _sample_energy(("v", "a"), _FLAT), _sample_energy(("v", "a", "g"), _G),
+               _sample_energy(("v", "a", "g", "amax"), _G)),
+        _macro("wb_sample_max_accel", _sample_max_accel()),
         f"CREATE OR REPLACE TEMP MACRO wb_meters_per_mile() AS {literal(METERS_PER_MILE)}",
         f"CREATE OR REPLACE TEMP MACRO wb_energy_version() AS {_quote(ENERGY_VERSION)}",
     )
@@ -146,7 +167,8 @@ def _assign(distribution_id: pa.ChunkedArray, vehicle_id: pa.ChunkedArray, vehic
 
 
 _MACRO_NAMES = ("wb_fuel_rate_gps", "wb_power_w", "wb_infeasible", "wb_feasibility_boundary",
-                "wb_gallons_per_gram", "wb_sample_energy", "wb_meters_per_mile", "wb_energy_version")
+                "wb_gallons_per_gram", "wb_sample_energy", "wb_sample_max_accel", "wb_meters_per_mile",
+                "wb_energy_version")
 
 #: The SQL functions ``register`` adds.
 FUNCTION_NAMES: tuple[str, ...] = (*_MACRO_NAMES, "wb_assign_model")

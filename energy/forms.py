@@ -32,6 +32,8 @@ class PFMv1:
     id = "pfm-v1"
     title = "Capped degree-3 polynomial in speed and acceleration (Lee et al. 2021, section 3)"
     uses_grade = False
+    #: Whether SQL evaluates ``max_accel`` once per sample in an earlier projection and passes it on.
+    stages_max_accel = False
     options: dict[str, Any] = {}
     _NAMES = (*(f.name for f in fields(PFMCoefficients)), *(f.name for f in fields(FeasibilityBoundary)))
 
@@ -54,10 +56,10 @@ class PFMv1:
     def numeric(self, params: SimpleNamespace) -> tuple[str, ...]:
         return (*self._NAMES, "j_per_g")
 
-    def fuel_rate(self, p: Any, v: Any, a: Any, g: Any, ops: Any) -> Any:
+    def fuel_rate(self, p: Any, v: Any, a: Any, g: Any, ops: Any, a_max: Any = None) -> Any:
         return formula.fuel_rate(p, v, a, ops)
 
-    def infeasible(self, p: Any, v: Any, a: Any, g: Any, ops: Any) -> Any:
+    def infeasible(self, p: Any, v: Any, a: Any, g: Any, ops: Any, a_max: Any = None) -> Any:
         return formula.infeasible(p, v, a, ops)
 
     def max_accel(self, p: Any, v: Any, g: Any, ops: Any) -> Any:
@@ -70,6 +72,9 @@ class PFMv2:
     id = "pfm-v2"
     title = "2023 simplified models: polynomial with grade, projection, fuel cut, diesel floor, idle"
     uses_grade = True
+    #: a_max appears in the projection, the fuel cut and the flag: SQL evaluates it once per sample
+    #: and model in a projection of its own (2-3x faster than inlining it everywhere).
+    stages_max_accel = True
     #: Family options and their defaults: project infeasible accelerations onto a_max (the release's default).
     options: dict[str, Any] = {"project": True}
     ENGINE_OF_FUEL = {"gasoline": "si", "diesel": "ci"}
@@ -94,11 +99,11 @@ class PFMv2:
     def numeric(self, params: SimpleNamespace) -> tuple[str, ...]:
         return (*PFMv2Coefficients.parameter_names(params.engine), "j_per_g")
 
-    def fuel_rate(self, p: Any, v: Any, a: Any, g: Any, ops: Any) -> Any:
-        return formula.fuel_rate_v2(p, v, a, g, ops)
+    def fuel_rate(self, p: Any, v: Any, a: Any, g: Any, ops: Any, a_max: Any = None) -> Any:
+        return formula.fuel_rate_v2(p, v, a, g, ops, a_max)
 
-    def infeasible(self, p: Any, v: Any, a: Any, g: Any, ops: Any) -> Any:
-        return formula.infeasible_v2(p, v, a, g, ops)
+    def infeasible(self, p: Any, v: Any, a: Any, g: Any, ops: Any, a_max: Any = None) -> Any:
+        return formula.infeasible_v2(p, v, a, g, ops, a_max)
 
     def max_accel(self, p: Any, v: Any, g: Any, ops: Any) -> Any:
         return formula.max_accel_v2(p, v, g, ops)

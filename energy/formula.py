@@ -87,12 +87,18 @@ def max_accel_v2(p: Any, v: Any, g: Any, ops: Any) -> Any:
             - ops.least(p.b4, p.b5 + p.b6 * v) * g)
 
 
-def infeasible_v2(p: Any, v: Any, a: Any, g: Any, ops: Any) -> Any:
-    """True for a negative speed or an acceleration above ``a_max(v, g)`` (the release's flags 2 and 1)."""
-    return ops.where(v < 0.0, True, a > max_accel_v2(p, v, g, ops))
+def infeasible_v2(p: Any, v: Any, a: Any, g: Any, ops: Any, a_max: Any = None) -> Any:
+    """True for a negative speed or an acceleration above ``a_max(v, g)`` (the release's flags 2 and 1).
+
+    ``a_max`` may be given already evaluated (SQL computes it once per sample and model in an
+    earlier projection, ``wb_sample_max_accel``); it is the same expression either way.
+    """
+    if a_max is None:
+        a_max = max_accel_v2(p, v, g, ops)
+    return ops.where(v < 0.0, True, a > a_max)
 
 
-def fuel_rate_v2(p: Any, v: Any, a: Any, g: Any, ops: Any) -> Any:
+def fuel_rate_v2(p: Any, v: Any, a: Any, g: Any, ops: Any, a_max: Any = None) -> Any:
     """Fuel mass rate [g/s] of a 2023 simplified model at (v, a, g); never negative.
 
     1. Projection (``p.project``): ``a := min(a, a_max(v, g))``; a negative speed counts as 0.
@@ -103,9 +109,11 @@ def fuel_rate_v2(p: Any, v: Any, a: Any, g: Any, ops: Any) -> Any:
        or below ``a_brake = a0 + a1 v + a2 g + a3 v^2 + a4 v g`` (fuel cut). Diesel: at least
        ``h0 + h1 v``.
     5. Standing still (v < 0.1 m/s, |a| < 0.01 m/s^2): ``f_idle``.
+
+    ``a_max`` may be given already evaluated, as for :func:`infeasible_v2`.
     """
     if p.project:
-        a = ops.least(a, max_accel_v2(p, v, g, ops))
+        a = ops.least(a, max_accel_v2(p, v, g, ops) if a_max is None else a_max)
     v = ops.greatest(v, 0.0)
     linear = p.p0 + v * (p.p1 + v * p.p2)
     vertex = (0.0 - linear) / (2.0 * (p.q0 + p.q1 * ops.greatest(v, V_FLOOR)))

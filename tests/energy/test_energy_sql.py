@@ -211,12 +211,19 @@ def test_sample_energy_gives_every_model_at_once_equal_to_the_python_path(con) -
     assert con.execute("SELECT wb_sample_energy(NULL, 1.0), wb_sample_energy(1.0, NULL)").fetchall() == [(None, None)]
     one = con.execute("SELECT wb_sample_energy(20, 0)").fetchall()[0][0]
     assert one["pfm-v1/compact-sedan"]["fuel_rate_gps"] == pytest.approx(RAW["checks"][0]["fuel_rate_gps"], abs=5e-7)
-    graded = con.sql("SELECT wb_sample_energy(v, a, grade) AS e FROM samples ORDER BY i").to_arrow_table()["e"]
     g = samples["grade"].to_numpy()
+    graded = con.sql("SELECT wb_sample_energy(v, a, grade) AS e FROM samples ORDER BY i").to_arrow_table()["e"]
+    # The staged overload takes a_max from an earlier projection, as sql/kpi/vehicle_energy.sql does.
+    staged = con.sql("SELECT wb_sample_energy(v, a, grade, amax) AS e FROM "
+                     "(SELECT i, v, a, grade, wb_sample_max_accel(v, grade) AS amax FROM samples) ORDER BY i")
+    staged = staged.to_arrow_table()["e"]
     for model_id in ENERGY_MODEL_IDS:
-        field = graded.combine_chunks().field(model_id)
-        np.testing.assert_allclose(field.field("fuel_rate_gps").to_numpy(),
-                                   fuel_rate_by_model([model_id] * n, v, a, g), rtol=1e-12, atol=1e-15)
+        for table in (graded, staged):
+            field = table.combine_chunks().field(model_id)
+            np.testing.assert_allclose(field.field("fuel_rate_gps").to_numpy(),
+                                       fuel_rate_by_model([model_id] * n, v, a, g), rtol=1e-12, atol=1e-15)
+            np.testing.assert_array_equal(field.field("infeasible").to_numpy(zero_copy_only=False),
+                                          infeasible_by_model([model_id] * n, v, a, g))
 
 
 def test_a_cursor_can_be_registered_too(con) -> None:

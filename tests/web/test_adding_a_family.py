@@ -133,6 +133,7 @@ def story(tmp_path_factory, pick_port) -> dict:
 
     (families / f"{LAB}.json").write_text(json.dumps(lab_family(), indent=2))
     reprocess = _cli("reprocess", "--all", "--data", str(data), env=env)
+    assert reprocess.returncode == 0, reprocess.stdout + reprocess.stderr
 
     with serving(data, env, pick_port()) as url, httpx.Client(base_url=url, timeout=60, headers=headers) as client:
         _wait_done(client, ids)
