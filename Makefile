@@ -4,6 +4,11 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 
+# FASTSim, the detailed model `wavebench energy fit` reduces (pyproject's extra `fit`). Its 2.1.5
+# wheel declares numpy < 2.1 and pandas < 3, but wavebench uses only its Rust core, which runs
+# with the locked numpy and pandas: it is installed without its declared dependencies.
+FASTSIM := fastsim==2.1.5
+
 .PHONY: demo demo-quick test lint lint-imports bench setup system clean
 
 $(STAMP): pyproject.toml requirements.lock
@@ -11,6 +16,7 @@ $(STAMP): pyproject.toml requirements.lock
 	$(BIN)/python -m pip install -q --disable-pip-version-check uv
 	$(BIN)/uv pip install -q -p $(BIN)/python -r requirements.lock
 	$(BIN)/uv pip install -q -p $(BIN)/python --no-deps -e .
+	$(BIN)/uv pip install -q -p $(BIN)/python --no-deps $(FASTSIM)
 	touch $(STAMP)
 
 setup: $(STAMP)
