@@ -10,7 +10,7 @@ Generates a synthetic run shaped like the seed paper's I-210 case (5 lanes, 2581
 
 and prints the wall times and the ratios. It also times two parts that any chain computing all
 the KPIs must contain, each alone and straight from the file (``floor_seconds``): the per-vehicle
-fuel under the seven models and the per-vehicle time order; their sum less one scan is a lower
+fuel under every registered energy model and the per-vehicle time order; their sum less one scan is a lower
 bound of the whole chain, printed against the baselines.
 
 The traffic is kinematically consistent per vehicle (speed oscillating around a congested mean,
@@ -181,7 +181,7 @@ def floor_seconds(path: Path, scenario) -> dict[str, tuple[float, float]]:
     """Wall and CPU time [s] of two parts that every chain computing all the KPIs contains, each
     alone and straight from the file:
 
-    - ``fuel``: each measured vehicle's fuel under each of the seven energy models (the input of the
+    - ``fuel``: each measured vehicle's fuel under each registered energy model (the input of the
       headline KPI, network fuel economy per distribution): read, filter, the models, one sum per
       model and vehicle. Nothing else: no distance, no infeasibility, no last-sample correction.
     - ``order``: each vehicle's measured samples in time order (a row number per vehicle), which

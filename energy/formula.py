@@ -117,12 +117,15 @@ def fuel_rate_v2(p: Any, v: Any, a: Any, g: Any, ops: Any, a_max: Any = None) ->
     v = ops.greatest(v, 0.0)
     linear = p.p0 + v * (p.p1 + v * p.p2)
     vertex = (0.0 - linear) / (2.0 * (p.q0 + p.q1 * ops.greatest(v, V_FLOOR)))
-    ap = ops.greatest(a, vertex)
-    f = (p.c0 + v * (p.c1 + v * (p.c2 + v * p.c3)) + a * linear + ap * ap * (p.q0 + p.q1 * v)
+    # a+^2 as pow(., 2): exact on both sides (correctly rounded), and SQL writes a+ once, not twice.
+    ap2 = ops.pow(ops.greatest(a, vertex), 2.0)
+    f = (p.c0 + v * (p.c1 + v * (p.c2 + v * p.c3)) + a * linear + ap2 * (p.q0 + p.q1 * v)
          + g * (p.z0 + v * (p.z1 + v * p.z2)))
     if p.engine == "si":
+        # The floor first, then the cut: the polynomial appears once in the SQL.
+        f = ops.greatest(f, ops.where(v <= p.vc, p.beta0, 0.0))
         brake = p.a0 + v * (p.a1 + v * p.a3) + g * (p.a2 + v * p.a4)
-        f = ops.where(v <= p.vc, ops.greatest(f, p.beta0), ops.where(a <= brake, 0.0, ops.greatest(f, 0.0)))
+        f = ops.where((v > p.vc) & (a <= brake), 0.0, f)
     else:
         f = ops.greatest(f, p.h0 + p.h1 * v)
     standing = (v < IDLE_SPEED) & (a < IDLE_ACCEL) & (a > -IDLE_ACCEL)
