@@ -119,12 +119,14 @@ Resources:
                   - {"Fn::Sub": "arn:${AWS::Partition}:s3:::${BucketName}/results/*"}
                   - {"Fn::Sub": "arn:${AWS::Partition}:s3:::${BucketName}/status/*"}
                   - {"Fn::Sub": "arn:${AWS::Partition}:s3:::${BucketName}/baselines/*"}
+                  # re-processing jobs: the handler records each run's outcome under its job
+                  - {"Fn::Sub": "arn:${AWS::Partition}:s3:::${BucketName}/jobs/*"}
               - Sid: ListRunPrefixes
                 Effect: Allow
                 Action: s3:ListBucket
                 Resource: {"Fn::Sub": "arn:${AWS::Partition}:s3:::${BucketName}"}
                 Condition:
-                  StringLike: {"s3:prefix": ["raw/*", "results/*", "status/*", "baselines/*"]}
+                  StringLike: {"s3:prefix": ["raw/*", "results/*", "status/*", "baselines/*", "jobs/*"]}
               - Sid: ConsumeRunsQueue
                 Effect: Allow
                 # SendMessage: the pipeline queues its own low-priority jobs (re-simulation,

@@ -8,7 +8,8 @@ through :mod:`wavebench.pipeline.aws_lambda`, as the Lambda of ``infra/template.
 
 The queue also carries the pipeline's own jobs (:mod:`wavebench.pipeline.jobs`): re-simulating
 a done run from its provenance (:mod:`wavebench.pipeline.reproduce`) and re-processing a stale
-one; :func:`run_job` runs them.
+one, alone or as one run of a batch job whose progress it records (:mod:`wavebench.pipeline.jobstate`);
+:func:`run_job` runs them.
 
 It is idempotent: results are keyed by run and versions, and a run already done with the current
 versions (or rejected) is left alone, so a redelivered event changes nothing.
@@ -27,7 +28,7 @@ from pydantic import ValidationError
 
 from wavebench.core.errors import InvalidInput, NotFound, Problem, TrajectoryError
 from wavebench.core.scenarios import UnknownScenario, get_scenario
-from wavebench.pipeline import events, jobs, keys, reproduce
+from wavebench.pipeline import events, jobs, jobstate, keys, reproduce
 from wavebench.pipeline.deps import Deps
 from wavebench.pipeline.kpi_columns import rows_to_table, run_kpis_row
 from wavebench.pipeline.provenance import FROM_RECORD, read_record, resolve, scenario_fit
@@ -62,7 +63,7 @@ def handler(event: dict, context: Any, deps: Deps) -> dict:
                 body = events.parse_body(record["body"])
                 job = jobs.parse(body)
                 if job is not None:
-                    run_job(job, deps)
+                    run_job(job, deps, receive_count=_receive_count(record))
                 elif not events.is_test_event(body):
                     for ref in events.iter_objects(body):
                         process_object(ref, deps)
@@ -76,12 +77,70 @@ def handler(event: dict, context: Any, deps: Deps) -> dict:
     return {"processed": outcomes}
 
 
-def run_job(job: jobs.Job, deps: Deps) -> str:
-    """Run one of the pipeline's own jobs (:mod:`wavebench.pipeline.jobs`); returns what happened."""
+def run_job(job: jobs.Job, deps: Deps, *, receive_count: int = 1) -> str:
+    """Run one of the pipeline's own jobs (:mod:`wavebench.pipeline.jobs`); returns what happened.
+
+    ``receive_count`` is how often the job's message has been received (this time included).
+    """
     if job.kind == jobs.REPROCESS:
-        return process_run(job.scenario_id, job.run_id, deps)
+        if job.job_id is not None:
+            return _reprocess_in_job(job, deps, receive_count)
+        return process_run(job.scenario_id, job.run_id, deps, force=job.force)
     result = reproduce_run(job.run_id, deps)
     return "skipped" if result is None else result["state"]
+
+
+def _receive_count(record: dict) -> int:
+    try:
+        return max(1, int(record.get("attributes", {}).get("ApproximateReceiveCount", 1)))
+    except (TypeError, ValueError):
+        return 1
+
+
+def _reprocess_in_job(job: jobs.Job, deps: Deps, receive_count: int) -> str:
+    """Re-process one run of a batch job, recording its outcome under the job
+    (:mod:`wavebench.pipeline.jobstate`): processing, then done / rejected, or retrying / failed.
+
+    A failure is re-raised so the message is retried; it is recorded as ``failed`` (final) on the
+    last receive the queue allows (``settings.max_receives``), ``retrying`` before that. The
+    records are bookkeeping: one that cannot be written is logged, and the run is processed all
+    the same.
+    """
+    started = jobstate.now()
+    _note(deps, job, "processing", attempts=receive_count, started_at=started)
+    try:
+        answer = process_run(job.scenario_id, job.run_id, deps, force=job.force)
+    except Exception as exc:
+        last = deps.settings is None or receive_count >= deps.settings.max_receives
+        error = f"{type(exc).__name__}: {exc}"
+        _note(deps, job, "failed" if last else "retrying", attempts=receive_count, detail=error,
+              reasons=[Problem(error).to_dict()], started_at=started)
+        raise
+    doc = deps.states.current(job.run_id)
+    after = _versions(doc)
+    if answer == "waiting":  # its raw objects are gone: the run was deleted meanwhile
+        status, reasons = "failed", [Problem("the run's raw objects are missing (deleted?)").to_dict()]
+    elif answer == "rejected" or (after or {}).get("status") == "rejected":
+        status, reasons = "rejected", list(doc.get("reasons") or [])
+    else:  # done, or "current": already brought to the current versions by someone else
+        status, reasons = "done", []
+    _note(deps, job, status, attempts=receive_count, detail=answer, reasons=reasons, after=after,
+          started_at=started)
+    return answer
+
+
+def _note(deps: Deps, job: jobs.Job, status: str, **fields) -> None:
+    """Record a run's state within its job; a failure to write it is logged, not raised."""
+    try:
+        if status in ("failed", "retrying"):
+            fields["after"] = _versions(deps.states.current(job.run_id))
+        jobstate.record_run(deps.store, job.job_id, job.run_id, status, **fields)
+    except Exception:
+        log.exception("could not record run %s as %s in job %s", job.run_id, status, job.job_id)
+
+
+def _versions(doc: dict | None) -> dict | None:
+    return None if doc is None else {k: doc.get(k) for k in ("status", "energy_version", "query_version")}
 
 
 def queue_reproduction(scenario_id: str, run_id: str, deps: Deps) -> None:

@@ -20,13 +20,13 @@ import pyarrow as pa
 from wavebench.core.errors import Conflict, InvalidInput, NotFound, Problem
 from wavebench.core.scenarios import SCENARIOS
 from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
-from wavebench.pipeline import jobs, keys
+from wavebench.pipeline import jobs, jobstate, keys
 from wavebench.pipeline import leaderboard as ranking
 from wavebench.pipeline.entries import rank_entries
 from wavebench.pipeline.factories import build_parts
 from wavebench.pipeline.provenance import read_record, resolve
 from wavebench.pipeline.records import RunMetadata, RunRecord, new_run_id
-from wavebench.pipeline.reprocess import reprocess_runs
+from wavebench.pipeline.reprocess import Target, reprocess_runs, select_targets, selection
 from wavebench.pipeline.settings import PipelineSettings
 from wavebench.pipeline.spool import Spool
 from wavebench.pipeline.worker import Worker
@@ -44,6 +44,7 @@ class Pipeline:
         self.queue = queue
         self.catalog = catalog
         self.deps = deps
+        self.job_states = jobstate.JobStates(store)
         self._consumer = None
         self._consumer_lock = threading.Lock()
 
@@ -234,10 +235,12 @@ class Pipeline:
         self._purge(keys.RunKeys(record.metadata.scenario_id, run_id), run_id)
 
     def reprocess(self, run_id: str | None = None, all: bool = False) -> list[str]:  # noqa: A002
-        """Recompute results from stored raw trajectories; returns the run ids recomputed.
+        """Recompute results from stored raw trajectories, in this thread; returns the run ids recomputed.
 
         ``run_id`` recomputes that run whatever its versions; ``all=True`` recomputes every run
-        whose results are stale (older energy or query version), failed, or missing.
+        whose results are stale (older energy or query version), failed, or missing. The queue's
+        way of doing the same is :meth:`start_reprocess`; many runs side by side,
+        :func:`wavebench.pipeline.reprocess.run_targets`.
         """
 
         if (run_id is None) == (not all):
@@ -246,6 +249,71 @@ class Pipeline:
             self.get_run(run_id)
         self.deps.states.sync_all()
         return reprocess_runs(self.deps, run_id=run_id)
+
+    def reprocess_targets(self, *, run_id: str | None = None, scenario_id: str | None = None,
+                          all: bool = False) -> list[Target]:  # noqa: A002
+        """The runs a re-processing would recompute, and why
+        (:func:`wavebench.pipeline.reprocess.select_targets`).
+
+        Raises:
+            InvalidInput: not exactly one of ``run_id``, ``scenario_id`` and ``all``.
+            NotFound: an unknown run or scenario.
+        """
+        selection(run_id=run_id, scenario_id=scenario_id, all=all)
+        if run_id is not None:
+            self.get_run(run_id)
+        self.deps.states.sync_all()
+        return select_targets(self.deps, run_id=run_id, scenario_id=scenario_id, all=all)
+
+    def start_reprocess(self, *, run_id: str | None = None, scenario_id: str | None = None,
+                        all: bool = False, dry_run: bool = False) -> dict:  # noqa: A002
+        """Queue a re-processing job: one ``reprocess`` message per selected run, for the
+        queue's consumers (this server's, ``wavebench worker``, the Lambda) to do.
+
+        The job's document is stored first (:mod:`wavebench.pipeline.jobstate`), then the
+        messages are sent; a run whose message cannot be sent is recorded as failed at once.
+
+        Args:
+            run_id, scenario_id, all: the selection, as :meth:`reprocess_targets`.
+            dry_run: only say what would be re-processed: nothing is stored or queued.
+
+        Returns:
+            The job as :func:`wavebench.pipeline.jobstate.summarize` shows it when accepted
+            (``status`` ``queued``, or ``done`` for a job without runs); for a dry run the same
+            shape with ``job_id`` None and ``status`` ``"dry-run"``.
+        """
+        picked = selection(run_id=run_id, scenario_id=scenario_id, all=all)
+        targets = self.reprocess_targets(run_id=run_id, scenario_id=scenario_id, all=all)
+        versions = {"energy_version": self.deps.energy_version, "query_version": self.deps.query_version}
+        runs = [t.to_dict() for t in targets]
+        if dry_run:
+            doc = {"job_id": None, "kind": jobstate.REPROCESS, "selection": picked, "versions": versions,
+                   "created_at": jobstate.now(), "runs": runs}
+            return jobstate.summarize(doc, {}) | {"status": "dry-run", "finished_at": None}
+        job_id = jobstate.new_job_id()
+        doc = jobstate.create(self.store, job_id=job_id, kind=jobstate.REPROCESS, selection=picked,
+                              versions=versions, runs=runs)
+        unsent: dict[str, dict] = {}
+        problem = None
+        for target in targets:
+            if problem is None:
+                job = jobs.Job(jobs.REPROCESS, target.scenario_id, target.run_id, job_id=job_id, force=target.force)
+                try:
+                    jobs.send(self.queue, job, priority=jobs.BATCH_PRIORITY)
+                    continue
+                except Exception as exc:  # the queue is down: neither this run nor the rest will happen
+                    problem = Problem(f"could not be queued: {type(exc).__name__}: {exc}").to_dict()
+            jobstate.record_run(self.store, job_id, target.run_id, "failed", detail="not queued", reasons=[problem])
+            unsent[target.run_id] = {"status": "failed", "reasons": [problem], "detail": "not queued"}
+        return jobstate.summarize(doc, unsent)
+
+    def job(self, job_id: str) -> dict:
+        """A job's progress (:func:`wavebench.pipeline.jobstate.summarize`).
+
+        Raises:
+            NotFound: no such job.
+        """
+        return self.job_states.view(job_id)
 
     # --- embedded consumer ------------------------------------------------------------------
 

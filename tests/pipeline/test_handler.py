@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from wavebench.core.errors import InvalidInput, NotFound, PayloadTooLarge
+from wavebench.energy.fuel_models import ENERGY_VERSION
 from wavebench.pipeline import events, keys
 from wavebench.pipeline.handlers import handler
 from wavebench.pipeline.records import RunMetadata
@@ -59,7 +60,7 @@ def test_upload_is_processed_and_results_are_readable(pipeline, ring_csv, local_
     assert run.status == "done" and run.reasons == [] and run.attempts == 1 and not run.stale
     mpg = run.summary["fuel_economy_mpg"]["fleet-mix-v1"]
     assert 5 < mpg < 80
-    assert run.energy_version == "pfm-v1" and run.query_version.startswith("kpi-")
+    assert run.energy_version == ENERGY_VERSION and run.query_version.startswith("kpi-")
     assert run.is_baseline and pipeline.baseline("ring-22-v1").run_id == record.run_id
     time_space = pipeline.read_table(record.run_id, "time_space")
     assert time_space.num_rows > 0
@@ -376,7 +377,7 @@ def test_reprocess_command(local_settings, ring_csv) -> None:
     assert out.exit_code == 0 and record.run_id not in out.stdout  # current: nothing to do
     out = runner.invoke(app, ["reprocess", "--run", record.run_id, "--rebuild-catalog", "--data", data])
     assert out.exit_code == 0, out.output
-    assert "catalog rebuilt: 1 run(s)" in out.stdout and record.run_id in out.stdout
+    assert "catalog rebuilt: 1 run(s)" in out.stderr and out.stdout == f"{record.run_id}\tdone\tdone\n"
     assert runner.invoke(app, ["reprocess", "--data", data]).exit_code == 2
     out = runner.invoke(app, ["reprocess", "--run", "r-none", "--data", data])
     assert out.exit_code == 1 and "no run" in out.output

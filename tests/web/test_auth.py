@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sqlite3
+import time
 
 import pytest
 from conftest import SCENARIO
@@ -74,7 +75,14 @@ def test_admin_reprocesses_sets_baseline_and_deletes(client, server, pipeline):
     assert pipeline.wait_until_processed(run_id, timeout_s=120).status == "done"
     reprocessed = client.post(f"{API_PREFIX}/runs/{run_id}/reprocess", headers=admin)
     assert reprocessed.status_code == 202 and reprocessed.json()["run_id"] == run_id
-    assert pipeline.wait_until_processed(run_id, timeout_s=120).status == "done"
+    # Queued for the server's consumer: follow the job (bounded) before changing the run further.
+    job_url = reprocessed.headers["location"]
+    deadline = time.monotonic() + 120
+    while (job := client.get(job_url).json())["status"] not in ("done", "failed"):
+        assert time.monotonic() < deadline, job
+        time.sleep(0.05)
+    assert job["status"] == "done" and job["runs"][0]["run_id"] == run_id
+    assert pipeline.get_run(run_id).status == "done"
     try:
         marked = client.post(f"{API_PREFIX}/runs/{run_id}/baseline", headers=admin)
         assert marked.status_code == 200, marked.text
