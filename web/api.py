@@ -1,7 +1,7 @@
 """The JSON API: uploads, runs, entries, leaderboards, plot data and scenarios.
 
-Reading is public; submitting needs a token and changing what others see (baselines,
-re-processing, deleting) an admin token (:mod:`wavebench.web.auth`). Every response has a model, so the
+Reading is public (a re-processing job's progress too); submitting needs a token and changing
+what others see (baselines, re-processing, deleting) an admin token (:mod:`wavebench.web.auth`). Every response has a model, so the
 OpenAPI schema at ``/openapi.json`` documents each shape; every error has the one shape of
 :mod:`wavebench.web.errors`. Pipeline calls block (files, SQLite, DuckDB), so the handlers are plain
 functions that FastAPI runs in its thread pool, except the upload, which streams the body
@@ -29,7 +29,10 @@ from wavebench.web.schemas import (
     DistributionView,
     EntryDetail,
     ErrorResponse,
+    JobView,
     Leaderboard,
+    ReprocessAccepted,
+    ReprocessRequest,
     RunBrief,
     RunView,
     ScenarioView,
@@ -61,7 +64,9 @@ def create_router() -> APIRouter:
              summary="The ranked entries of a scenario under a vehicle distribution",
              description=("Entries (the runs of one configuration over seeds) ranked by mean fleet mpg, each "
                           "with 95 % intervals, its rank band and the reproduction of its runs; `awaiting` "
-                          "lists the runs awaiting re-processing, `rows` the ranked runs' KPI rows."))
+                          "lists the runs awaiting re-processing, `rows` the ranked runs' KPI rows, and "
+                          "`agreement` Kendall's tau between the ranking under fleet-mix-v1 and the ranking "
+                          "under each other distribution."))
     async def leaderboard(request: Request, pipeline: PipelineDep, cache: LeaderboardCacheDep, scenario_id: str,
                           distribution: str = Query(DEFAULT_DISTRIBUTION, description="vehicle distribution id")
                           ) -> Response:
@@ -75,8 +80,8 @@ def create_router() -> APIRouter:
         else:
             revision = views.revision(pipeline)
 
-        def render() -> bytes:
-            return views.leaderboard(pipeline, scenario_id, distribution).model_dump_json().encode()
+        def render() -> bytes:  # the agreement across distributions is cached beside it, once per revision
+            return views.leaderboard(pipeline, scenario_id, distribution, cache, revision).model_dump_json().encode()
 
         rendered = cache.peek(key, revision, render) or await run_in_threadpool(cache.get, key, revision, render)
         return cached_response(request, rendered)
@@ -145,12 +150,42 @@ def create_router() -> APIRouter:
         cache.clear()
         return views.run(pipeline, run_id)
 
-    @api.post("/runs/{run_id}/reprocess", status_code=202, tags=["admin"], response_model=RunView,
-              responses={**_ADMIN, **_NOT_FOUND}, summary="Recompute a run's results from its raw upload")
-    def reprocess(pipeline: PipelineDep, cache: LeaderboardCacheDep, run_id: str, _: Admin) -> RunView:
-        pipeline.reprocess(run_id)
-        cache.clear()
-        return views.run(pipeline, run_id)
+    @api.post("/runs/{run_id}/reprocess", status_code=202, tags=["admin"], response_model=ReprocessAccepted,
+              responses={**_ADMIN, **_NOT_FOUND}, summary="Queue the recomputation of a run's results from its raw upload",
+              description=("The run is queued for re-processing whatever its versions, as a job of one run "
+                           "(`POST /reprocess` with `run_id`); the answer is the run as it is now with the "
+                           "job's id, and `Location` names the job to follow. The leaderboard shows the new "
+                           "results once the run is done."))
+    def reprocess(response: Response, pipeline: PipelineDep, run_id: str, _: Admin) -> ReprocessAccepted:
+        job = pipeline.start_reprocess(run_id=run_id)
+        job_url = _job_url(job["job_id"])
+        response.headers["Location"] = job_url
+        return ReprocessAccepted(**views.run(pipeline, run_id).model_dump(), job_id=job["job_id"], job_url=job_url)
+
+    @api.post("/reprocess", status_code=202, tags=["admin"], response_model=JobView,
+              responses={**_ADMIN, 200: {"model": JobView, "description": "a dry run: what would be re-processed"},
+                         404: {"model": ErrorResponse, "description": "no such run or scenario"}},
+              summary="Queue the re-processing of many runs as one job",
+              description=("Body: exactly one of `{\"all\": true}` (every run that is stale, failed or without "
+                           "results; rejections stand), `{\"scenario_id\": ...}` (the same within a scenario) or "
+                           "`{\"run_id\": ...}` (that run whatever its versions), and optionally "
+                           "`\"dry_run\": true`. Answers at once: one queue message per run is sent to the "
+                           "pipeline's consumers, and `Location` names the job (`GET /jobs/{job_id}`). A dry run "
+                           "answers 200 with the runs that would be re-processed and why, and queues nothing."))
+    def reprocess_many(body: ReprocessRequest, response: Response, pipeline: PipelineDep, _: Admin) -> JobView:
+        job = pipeline.start_reprocess(run_id=body.run_id, scenario_id=body.scenario_id, all=body.all,
+                                       dry_run=body.dry_run)
+        if body.dry_run:
+            response.status_code = 200
+            return JobView(**job)
+        response.headers["Location"] = _job_url(job["job_id"])
+        return JobView(**job, job_url=_job_url(job["job_id"]))
+
+    @api.get("/jobs/{job_id}", tags=["runs"], response_model=JobView,
+             responses={404: {"model": ErrorResponse, "description": "no such job"}},
+             summary="A re-processing job's progress: counts and each run's state")
+    def get_job(pipeline: PipelineDep, job_id: str) -> JobView:
+        return JobView(**pipeline.job(job_id), job_url=_job_url(job_id))
 
     @api.delete("/runs/{run_id}", status_code=204, tags=["admin"], responses={**_ADMIN, **_NOT_FOUND},
                 summary="Delete a run, its raw upload and its results")
@@ -169,6 +204,10 @@ def create_router() -> APIRouter:
     plots.add_routes(api, _NOT_FOUND)
     router.include_router(api)  # after /healthz: routes are matched in order
     return router
+
+
+def _job_url(job_id: str) -> str:
+    return f"{API_PREFIX}/jobs/{job_id}"
 
 
 def _leaderboard_key(scenario_id: str, distribution: str) -> tuple[str, str]:

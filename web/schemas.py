@@ -14,6 +14,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, Field, create_model
 
 from wavebench.core.stats import LEVEL
+from wavebench.pipeline.agreement import MIN_ENTRIES as AGREEMENT_MIN_ENTRIES
 from wavebench.pipeline.entries import CHANGES, FLAGS, MEANS
 from wavebench.pipeline.kpi_columns import BY_NAME, COLUMNS, RUN_KPI_COLUMNS
 from wavebench.pipeline.records import RunMetadata, RunStatus
@@ -86,6 +87,19 @@ class ReproductionSummary(BaseModel):
     pending: int = 0
 
 
+class FamilyFleetMpg(BaseModel):
+    """A run's fleet mpg under one energy-model family's fleet mix, against the scenario baseline's."""
+
+    family_id: str = Field(description="the energy-model family, e.g. 'pfm-v1'")
+    family_title: str
+    distribution_id: str = Field(description="the family's fleet mix (its first distribution)")
+    fuel_economy_mpg: float | None = Field(default=None, description="[mpg] the run's fleet fuel economy under it")
+    baseline_mpg: float | None = Field(default=None, description="[mpg] the scenario baseline run's, same "
+                                                                 "distribution; null without a baseline")
+    mpg_change_pct: float | None = Field(default=None, description="[%] 100 (mpg / baseline mpg - 1), as the "
+                                                                   "leaderboard's rows; null without a baseline")
+
+
 class RunView(BaseModel):
     """A run: status, metadata, KPIs and what the run page can plot."""
 
@@ -107,6 +121,9 @@ class RunView(BaseModel):
         default=None, description="automated vehicles among the vehicles counted, 0..1 (metadata.penetration "
                                   "is the share requested)")
     reproduction: ReproductionView | None = Field(default=None, description="the re-simulation check; null before one")
+    by_family: list[FamilyFleetMpg] = Field(
+        default_factory=list, description="fleet mpg under each energy-model family's fleet mix, families in "
+                                          "registry order; empty until done")
     lanes: list[int] = Field(default_factory=list, description="lane indices with a time-space diagram")
     tables: list[str] = Field(default_factory=list, description="KPI result tables of the run")
 
@@ -261,6 +278,37 @@ class AwaitingRun(BaseModel):
     note: str = Field(AWAITING, description=f"always '{AWAITING}'")
 
 
+class AgreementRow(BaseModel):
+    """How the order of the entries under one distribution agrees with their order under the reference."""
+
+    distribution_id: str
+    family_id: str = Field(description="the energy-model family that defines the distribution")
+    title: str
+    is_fleet_mix: bool = Field(description="the family's fleet mix (its first distribution); otherwise a "
+                                           "per-class one, every vehicle (CAVs included) of one class, which "
+                                           "measures only the driving's effect on that vehicle type")
+    tau: float | None = Field(description="Kendall's tau-b of the two orders by mean fleet mpg: 1 = the same "
+                                          "order, -1 = reversed, about 0 = unrelated; null (see reason) for "
+                                          f"fewer than {AGREEMENT_MIN_ENTRIES} entries or when every entry ties")
+    p_value: float | None = Field(default=None, description="two-sided p-value of tau (scipy.stats.kendalltau)")
+    n_entries: int = Field(description="entries compared: those with a mean fleet mpg under both distributions")
+    top_entry_id: str | None = Field(default=None, description="the best of them under this distribution")
+    same_top: bool | None = Field(default=None, description="it is also their best under the reference; null "
+                                                            "when no entry is compared")
+    reason: str | None = Field(default=None, description="why tau is null")
+
+
+class Agreement(BaseModel):
+    """Does the ranking hold under other energy models? The scenario's order of entries under the reference
+    distribution against its order under every other one (the same whatever ``distribution_id`` is shown)."""
+
+    reference: str = Field(description="the distribution every row is compared with: 'fleet-mix-v1'")
+    reference_top_entry_id: str | None = Field(default=None, description="the best entry under the reference")
+    min_entries: int = Field(AGREEMENT_MIN_ENTRIES, description="fewest entries tau is computed for")
+    rows: list[AgreementRow] = Field(description="each family's fleet mix first (families in registry order), "
+                                                 "then the per-class distributions; the reference left out")
+
+
 class Leaderboard(BaseModel):
     """The ranked entries of one scenario under one vehicle distribution."""
 
@@ -274,9 +322,22 @@ class Leaderboard(BaseModel):
     baseline_entry_id: str | None = Field(default=None, description="the entry of the scenario's baseline run")
     entries: list[EntryView] = Field(description="ranked, best mean fleet mpg first")  # type: ignore[valid-type]
     awaiting: list[AwaitingRun] = Field(default_factory=list, description=f"stale runs, {AWAITING}")
+    agreement: Agreement = Field(description="how the ranking under fleet-mix-v1 agrees with the ranking under "
+                                             "each other distribution (Kendall's tau-b)")
     baseline: RunKpiRow | None = Field(default=None, description="the baseline run's KPI row")  # type: ignore[valid-type]
     rows: list[RunKpiRow] = Field(  # type: ignore[valid-type]
         description="the ranked entries' runs, each its stored KPI row: in the entries' order, then by seed")
+
+
+class FamilyEntryMpg(BaseModel):
+    """An entry's mean fleet mpg under one energy-model family's fleet mix."""
+
+    family_id: str
+    family_title: str
+    distribution_id: str = Field(description="the family's fleet mix")
+    fuel_economy_mpg: IntervalView | None = Field(
+        default=None, description="[mpg] mean over the entry's ranked runs with its 95 % interval; null while "
+                                  "none is ranked")
 
 
 class EntryRun(BaseModel):
@@ -320,6 +381,8 @@ class EntryDetail(BaseModel):
     reproduction: ReproductionSummary
     run_columns: list[ColumnView] = Field(description="the KPI columns of a run the runs table shows, in order")
     runs: list[EntryRun]
+    by_family: list[FamilyEntryMpg] = Field(default_factory=list,
+                                            description="mean fleet mpg under each family's fleet mix")
 
 
 class Comparison(BaseModel):
@@ -328,3 +391,76 @@ class Comparison(BaseModel):
     distribution_id: str = Field(description="distribution of the per-distribution KPI rows")
     kpis: list[Kpi]
     runs: list[RunView]
+
+
+# --- re-processing jobs ------------------------------------------------------------------------
+
+JobStatus = Literal["queued", "running", "done", "failed", "dry-run"]
+JobRunStatus = Literal["queued", "processing", "retrying", "done", "rejected", "failed"]
+
+
+class ReprocessRequest(BaseModel):
+    """What to re-process: exactly one of ``all``, ``scenario_id`` and ``run_id``."""
+
+    model_config = {"extra": "forbid"}
+
+    all: bool = Field(False, description="every run that is stale (older energy or query version), failed or "
+                                         "without results; rejections stand")
+    scenario_id: str | None = Field(default=None, description="the same, among one scenario's runs")
+    run_id: str | None = Field(default=None, description="this run, whatever its versions")
+    dry_run: bool = Field(False, description="only list what would be re-processed and why; queue nothing")
+
+
+class RunVersions(BaseModel):
+    """A run's status and the versions of its results at one moment."""
+
+    status: RunStatus
+    energy_version: str | None = None
+    query_version: str | None = None
+
+
+class JobRun(BaseModel):
+    """One run of a re-processing job: why it was selected, its state then and now."""
+
+    run_id: str
+    scenario_id: str
+    why: Literal["named", "stale", "failed", "missing"] = Field(
+        description="named (re-processed whatever its versions), stale, failed, or missing (no results yet)")
+    reason: str = Field(description="the same in words, e.g. 'stale: energy pfm-v0, current pfm-v1'")
+    status: JobRunStatus = Field(description="within this job: queued, processing, retrying (failed, will be "
+                                             "offered again), done, rejected, failed")
+    before: RunVersions
+    after: RunVersions | None = Field(default=None, description="once its turn came")
+    reasons: list[ProblemModel] = Field(default_factory=list)
+    attempts: int = Field(0, description="receives of the run's message so far")
+    detail: str | None = Field(default=None, description="what the handler answered: done, current (already "
+                                                         "current when its turn came), rejected, or the error")
+    updated_at: datetime | None = None
+
+
+class JobView(BaseModel):
+    """A re-processing job and its progress: one queue message per run, done by the queue's consumers."""
+
+    job_id: str | None = Field(description="null for a dry run")
+    kind: Literal["reprocess"] = "reprocess"
+    status: JobStatus = Field(description="queued (no run started), running, done (every run finished), failed "
+                                          "(every run finished, some failed), or dry-run (nothing queued)")
+    job_url: str | None = Field(default=None, description="GET this to follow the job")
+    selection: dict[str, str | bool] = Field(description="what was asked for")
+    versions: dict[str, str] = Field(description="energy_version and query_version the runs are brought to")
+    total: int
+    queued: int = 0
+    processing: int = Field(0, description="including runs waiting to be retried")
+    done: int = 0
+    rejected: int = 0
+    failed: int = 0
+    runs: list[JobRun]
+    created_at: datetime
+    finished_at: datetime | None = None
+
+
+class ReprocessAccepted(RunView):
+    """Answer to re-processing one run: the run as it is now, and the job that re-processes it."""
+
+    job_id: str
+    job_url: str = Field(description="GET this to follow the job")

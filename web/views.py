@@ -3,26 +3,34 @@
 A page and its ``/api`` twin call the same function here, so what a browser shows and what an
 API user downloads cannot drift apart. Ranking, intervals and flags come from the pipeline
 (:meth:`wavebench.pipeline.service.Pipeline.entries`); here they are only shaped, and each entry
-gets the count of its runs by reproduction state.
+gets the count of its runs by reproduction state. The leaderboard also carries the agreement of
+its ranking across energy models (:mod:`wavebench.pipeline.agreement`), computed once per catalog
+revision and scenario and shared by the leaderboards of every distribution.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Hashable
 from typing import Any
 
+from wavebench.core import stats
 from wavebench.core.errors import NotFound
 from wavebench.core.scenarios import SCENARIOS, get_scenario
 from wavebench.energy.distributions import DEFAULT_DISTRIBUTION, DISTRIBUTIONS
+from wavebench.energy.families import REGISTRY
+from wavebench.pipeline.agreement import REFERENCE, scenario_agreement
 from wavebench.pipeline.kpi_columns import COLUMNS
 from wavebench.pipeline.leaderboard import DROP_THRESHOLD_PCT
 from wavebench.pipeline.records import RunRecord
 from wavebench.pipeline.service import Pipeline
 from wavebench.sim.controllers import CONTROLLERS
+from wavebench.web.cache import RenderCache
 from wavebench.web.schemas import (
     FLAG_COLUMNS,
     INTERVAL_COLUMNS,
+    Agreement,
     AwaitingRun,
     ColumnView,
     Comparison,
@@ -30,6 +38,8 @@ from wavebench.web.schemas import (
     EntryDetail,
     EntryRun,
     EntryView,
+    FamilyEntryMpg,
+    FamilyFleetMpg,
     Kpi,
     Leaderboard,
     ProblemModel,
@@ -153,9 +163,29 @@ def run(pipeline: Pipeline, run_id: str) -> RunView:
         is_baseline=record.is_baseline, created_at=record.created_at, updated_at=record.updated_at,
         baseline_run_id=baseline.run_id if baseline else None,
         measured_penetration=_finite((record.summary or {}).get("measured_penetration")),
-        reproduction=reproduction(record.reproduction),
+        reproduction=reproduction(record.reproduction), by_family=family_mpg(record, baseline),
         lanes=list(range(scenario.lanes)) if scenario else [0], tables=tables,
     )
+
+
+def mpg_change_pct(mpg: float | None, base: float | None) -> float | None:
+    """100 (mpg / base - 1) [%], the leaderboard query's mpg change of one run; None without both."""
+    return None if mpg is None or not base else 100.0 * (mpg / base - 1.0)
+
+
+def family_mpg(record: RunRecord, baseline: RunRecord | None) -> list[FamilyFleetMpg]:
+    """A done run's fleet mpg under each family's fleet mix, with the scenario baseline run's under the
+    same distribution and the change against it (empty before the run is done)."""
+    if record.status != "done":
+        return []
+    out = []
+    for family in REGISTRY.families.values():
+        dist = family.fleet_distribution.id
+        mpg = _per_distribution(record.summary, "fuel_economy_mpg", dist)
+        base = _per_distribution(baseline.summary, "fuel_economy_mpg", dist) if baseline else None
+        out.append(FamilyFleetMpg(family_id=family.id, family_title=family.title, distribution_id=dist,
+                                  fuel_economy_mpg=mpg, baseline_mpg=base, mpg_change_pct=mpg_change_pct(mpg, base)))
+    return out
 
 
 def scenarios(pipeline: Pipeline) -> list[ScenarioView]:
@@ -231,14 +261,38 @@ def changed_params(controller: str, params: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def leaderboard(pipeline: Pipeline, scenario_id: str, distribution_id: str) -> Leaderboard:
+def agreement(pipeline: Pipeline, scenario_id: str) -> Agreement:
+    """How the scenario's ranking under ``fleet-mix-v1`` agrees with its ranking under each other
+    distribution (:func:`wavebench.pipeline.agreement.scenario_agreement`: a catalog read per distribution)."""
+    return Agreement(**scenario_agreement(pipeline.catalog, scenario_id))
+
+
+def _agreement_key(scenario_id: str) -> tuple[str, str, str]:
+    # Three parts: never one of the leaderboard's (scenario, distribution) keys the fast path looks up.
+    return "agreement", scenario_id, REFERENCE
+
+
+def shared_agreement(pipeline: Pipeline, scenario_id: str, cache: RenderCache, revision: Hashable) -> Agreement:
+    """:func:`agreement`, kept in the leaderboard cache under the catalog's revision: it is the same for
+    every distribution's leaderboard, so the fifteen or so of a scenario compute it once between changes."""
+    rendered = cache.get(_agreement_key(scenario_id), revision,
+                         lambda: agreement(pipeline, scenario_id).model_dump_json().encode())
+    return Agreement.model_validate_json(rendered.body)
+
+
+def leaderboard(pipeline: Pipeline, scenario_id: str, distribution_id: str, cache: RenderCache | None = None,
+                revision: Hashable = None) -> Leaderboard:
     """The pipeline's ranked entries as the API answers them; raises NotFound.
 
     Each entry carries the reproduction summary of its runs, from the catalog's KPI rows the
     entries were ranked from; ``rows`` are those rows for the ranked runs, in the entries' order.
+    ``agreement`` comes from ``cache`` when one is given (:func:`shared_agreement`, valid for
+    ``revision``), else it is computed here.
     """
     scenario = get_scenario(scenario_id)
     known = _distributions(distribution_id)
+    agreed = agreement(pipeline, scenario_id) if cache is None else shared_agreement(pipeline, scenario_id, cache,
+                                                                                       revision)
     ranked = pipeline.entries(scenario_id, distribution_id)
     stored = ranked["rows"]
     entries, rows = [], []
@@ -253,7 +307,7 @@ def leaderboard(pipeline: Pipeline, scenario_id: str, distribution_id: str) -> L
     return Leaderboard(scenario_id=scenario_id, scenario_title=scenario.title, distribution_id=distribution_id,
                        distributions=known, drop_threshold_pct=DROP_THRESHOLD_PCT, columns=list(ENTRY_COLUMNS),
                        baseline_entry_id=ranked["baseline_entry_id"], entries=entries, awaiting=awaiting,
-                       baseline=base, rows=rows)
+                       agreement=agreed, baseline=base, rows=rows)
 
 
 def _per_distribution(summary: dict[str, Any] | None, name: str, distribution_id: str) -> float | None:
@@ -288,7 +342,19 @@ def entry(pipeline: Pipeline, entry_id: str, distribution_id: str = DEFAULT_DIST
         params_changed=changed_params(first.controller, first.params), penetration=first.penetration,
         engine=first.engine, baseline_entry_id=found["baseline_entry_id"], n_entries=found["n_entries"],
         ranked=ranked_view, reproduction=reproduction_summary([r.reproduction for r in records]),
-        run_columns=list(RUN_COLUMNS), runs=runs)
+        run_columns=list(RUN_COLUMNS), runs=runs,
+        by_family=entry_family_mpg([by_id[rid] for rid in ranked["run_ids"] if rid in by_id] if ranked else []))
+
+
+def entry_family_mpg(ranked_runs: list[RunRecord]) -> list[FamilyEntryMpg]:
+    """An entry's mean fleet mpg (and 95 % interval) under each family's fleet mix, over its ranked runs."""
+    out = []
+    for family in REGISTRY.families.values():
+        dist = family.fleet_distribution.id
+        values = [v for r in ranked_runs if (v := _per_distribution(r.summary, "fuel_economy_mpg", dist)) is not None]
+        out.append(FamilyEntryMpg(family_id=family.id, family_title=family.title, distribution_id=dist,
+                                  fuel_economy_mpg=stats.mean_interval(values).to_dict() if values else None))
+    return out
 
 
 def comparison(pipeline: Pipeline, run_ids: list[str], distribution_id: str = DEFAULT_DISTRIBUTION) -> Comparison:

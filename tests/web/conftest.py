@@ -21,6 +21,7 @@ import uvicorn
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+from recorded import AgreementCase, record_agreement_case  # noqa: E402
 from trajectories import road_wave, write  # noqa: E402
 
 from wavebench.pipeline.records import RunMetadata  # noqa: E402
@@ -97,6 +98,13 @@ def seeded(pipeline, trajectory_files) -> Seeded:
     for run_id in (baseline, smooth, rough):
         assert pipeline.get_run(run_id).status == "done", pipeline.get_run(run_id).reasons
     return Seeded(baseline=baseline, smooth=smooth, rough=rough, files=f)
+
+
+@pytest.fixture(scope="session")
+def agreement_case(pipeline) -> AgreementCase:
+    """The entries whose rankings across energy models are known (:data:`recorded.AGREEMENT`), recorded
+    once for the API and the browser tests."""
+    return record_agreement_case(pipeline)
 
 
 @contextmanager

@@ -132,7 +132,9 @@ def story(tmp_path_factory, pick_port) -> dict:
         unknown = client.get(f"{API_PREFIX}/leaderboard/{SCENARIO}", params={"distribution": f"fleet-mix@{LAB}"})
 
     (families / f"{LAB}.json").write_text(json.dumps(lab_family(), indent=2))
-    reprocess = _cli("reprocess", "--all", "--data", str(data), env=env)
+    # The option, not the environment, tells this command where the families are.
+    plain = {k: v for k, v in env.items() if k != ENV_VAR}
+    reprocess = _cli("reprocess", "--all", "--data", str(data), "--energy-models", str(families), env=plain)
     assert reprocess.returncode == 0, reprocess.stdout + reprocess.stderr
 
     with serving(data, env, pick_port()) as url, httpx.Client(base_url=url, timeout=60, headers=headers) as client:
@@ -149,10 +151,10 @@ def story(tmp_path_factory, pick_port) -> dict:
             try:
                 page = chromium.new_page()
                 page.goto(f"{url}/leaderboard/{SCENARIO}")
-                page.wait_for_selector("#leaderboard[data-loaded='1']", timeout=30_000)
+                page.wait_for_selector("#leaderboard[data-loaded='3']", timeout=30_000)
                 after["options"] = page.locator("#distribution option").evaluate_all("os => os.map(o => o.value)")
                 page.select_option("#distribution", f"fleet-mix@{LAB}")
-                page.wait_for_selector("#leaderboard[data-loaded='1'] tbody tr", timeout=30_000)
+                page.wait_for_selector("#leaderboard[data-loaded='3'] tbody tr", timeout=30_000)
                 after["rows_drawn"] = page.locator("#leaderboard tbody tr").count()
             finally:
                 chromium.close()
@@ -190,3 +192,20 @@ def test_the_new_family_ranks_the_same_runs(story) -> None:
 def test_the_page_offers_and_draws_the_new_distribution(story) -> None:
     assert f"fleet-mix@{LAB}" in story["after"]["options"]
     assert story["after"]["rows_drawn"] == 3
+
+
+def test_the_new_family_joins_the_agreement_and_the_run_page(story) -> None:
+    after = story["after"]
+    agreement = after["lab"]["agreement"]
+    assert agreement == after["v2"]["agreement"]  # the same whichever distribution is shown
+    rows = agreement["rows"]
+    fleet = [r["distribution_id"] for r in rows if r["is_fleet_mix"]]
+    assert fleet == ["fleet-mix@pfm-v2", f"fleet-mix@{LAB}"] and [r["distribution_id"] for r in rows[:2]] == fleet
+    assert rows[-1]["distribution_id"] == f"all-sedan@{LAB}" and rows[-1]["family_id"] == LAB
+    assert {r["n_entries"] for r in rows} == {3} and all(r["tau"] is not None for r in rows)
+    for run in after["runs"]:
+        by_family = {f["family_id"]: f for f in run["by_family"]}
+        assert list(by_family) == ["pfm-v1", "pfm-v2", LAB]
+        lab = by_family[LAB]
+        assert lab["distribution_id"] == f"fleet-mix@{LAB}"
+        assert lab["fuel_economy_mpg"] == run["summary"]["fuel_economy_mpg"][f"fleet-mix@{LAB}"]

@@ -1,6 +1,6 @@
 """The JSON API through the real app on uvicorn: reads, uploads, entries, errors and plot data.
 
-The entry tests rank hand-built runs with known KPI values (:func:`record_run`, the run-state path
+The entry tests rank hand-built runs with known KPI values (:func:`recorded.record_run`, the run-state path
 the handler takes when it finishes a run) on ``ring-22-v1``, a scenario no other test of the
 session's server uses, so their ranks and intervals are known exactly.
 """
@@ -19,49 +19,24 @@ import pytest
 import starlette.formparsers
 from conftest import MAX_UPLOAD, SCENARIO
 from fastapi.routing import APIRoute
+from recorded import (
+    AGREEMENT,
+    AGREEMENT_SCENARIO,
+    OTHER_DISTRIBUTIONS,
+    SEED_OFFSETS,
+    agreement_mpgs,
+    record_run,
+)
 from scipy import stats as scipy_stats
 
 from wavebench.core.trajectory import REQUIRED
 from wavebench.energy.distributions import DISTRIBUTIONS
-from wavebench.pipeline.records import RunMetadata, new_run_id
+from wavebench.energy.families import REGISTRY
 from wavebench.pipeline.spool import Spool
 from wavebench.sim.trajectory import read_table
 from wavebench.web.paths import API_PREFIX
 
 ENTRIES_SCENARIO = "ring-22-v1"
-#: The other distributions' fleet mpg, as a share of the fleet mix's (so the selector changes figures).
-_OTHER_DISTRIBUTIONS = 0.8
-
-
-def record_run(pipeline, scenario_id: str, controller: str, seed: int | None, mpg: float, *,
-               params: dict | None = None, penetration: float = 0.0, measured: float | None = None,
-               throughput: float = 2000.0, speed: float = 10.0, baseline: bool = False,
-               reproduction: dict | None = None, energy_version: str | None = None) -> str:
-    """Record a done run with known KPIs (fleet mpg [mpg] under fleet-mix-v1, throughput [veh/h],
-    speed [m/s]) as the handler does when it finishes one, without a trajectory; returns its id."""
-    meta = RunMetadata(scenario_id=scenario_id, controller=controller, params=params or {},
-                       penetration=penetration, engine="numpy", seed=seed, submitter="lab-fixed",
-                       is_baseline=baseline)
-    meta_json = meta.model_dump(mode="json")
-    run_id = new_run_id()
-    measured = penetration if measured is None else measured
-    versions = {"energy_version": energy_version or pipeline.catalog.energy_version,
-                "query_version": pipeline.catalog.query_version}
-    mpgs = {d: mpg if d == "fleet-mix-v1" else mpg * _OTHER_DISTRIBUTIONS for d in DISTRIBUTIONS}
-    rows = [{"run_id": run_id, "scenario_id": scenario_id, "distribution_id": d, "entry_id": meta.entry_id,
-             "controller": controller, "seed": seed, "engine": "numpy", "submitter": meta.submitter,
-             "penetration": penetration, "measured_penetration": measured, "fuel_economy_mpg": v,
-             "throughput_veh_per_hour": throughput, "avg_speed_m_per_s": speed, "lane_changes_per_100_veh": 0.0,
-             "safety_rate_pct": 100.0, "submitted_at": meta_json["submitted_at"], **versions}
-            for d, v in mpgs.items()]
-    summary = {"fuel_economy_mpg": mpgs, "measured_penetration": measured, "throughput_veh_per_hour": throughput,
-               "avg_speed_m_per_s": speed}
-    states = pipeline.deps.states
-    doc = states.claim(None, run_id, scenario_id, meta_json)
-    states.done(doc, meta_json, summary=summary, kpi_rows=rows, tables=[], reproduction=reproduction, **versions)
-    if baseline:
-        states.mark_baseline(scenario_id, run_id)
-    return run_id
 
 
 def _outcome(state: str, message: str | None = None) -> dict:
@@ -266,7 +241,7 @@ def test_entries_have_intervals_bands_reproduction_and_awaiting_runs(client, fix
     assert awaiting["energy_version"] == "energy-v0-old"
 
     other = _board(client, distribution="all-rav4-2019")
-    assert other["entries"][0]["fuel_economy_mpg"]["value"] == pytest.approx(22.0 * _OTHER_DISTRIBUTIONS)
+    assert other["entries"][0]["fuel_economy_mpg"]["value"] == pytest.approx(22.0 * OTHER_DISTRIBUTIONS)
 
 
 def test_entry_json_lists_its_runs_with_reproduction(client, fixed):
@@ -288,7 +263,7 @@ def test_entry_json_lists_its_runs_with_reproduction(client, fixed):
     assert {c["name"] for c in entry["columns"]} == {c["name"] for c in board["columns"]}
 
     rav4 = client.get(f"{API_PREFIX}/entries/{smooth['entry_id']}", params={"distribution": "all-rav4-2019"}).json()
-    assert rav4["runs"][0]["fuel_economy_mpg"] == pytest.approx(SMOOTH_MPG[0] * _OTHER_DISTRIBUTIONS)
+    assert rav4["runs"][0]["fuel_economy_mpg"] == pytest.approx(SMOOTH_MPG[0] * OTHER_DISTRIBUTIONS)
 
     stale = client.get(f"{API_PREFIX}/entries/{_stale_entry(client, fixed)}").json()
     assert stale["ranked"] is None and stale["runs"][0]["stale"]
@@ -299,6 +274,94 @@ def test_entry_json_lists_its_runs_with_reproduction(client, fixed):
 
 def _stale_entry(client, fixed) -> str:
     return client.get(f"{API_PREFIX}/runs/{fixed['stale'][0]}").json()["entry_id"]
+
+
+def _agreement_row(tau, p_value, n, top, same_top, reason=None) -> dict:
+    return {"tau": tau if tau is None else pytest.approx(tau), "p_value": p_value if p_value is None
+            else pytest.approx(p_value), "n_entries": n, "top_entry_id": top, "same_top": same_top, "reason": reason}
+
+
+def test_leaderboard_agreement_across_energy_models_is_kendalls_tau(client, agreement_case):
+    e = agreement_case.entries
+    board = _board(client, AGREEMENT_SCENARIO)
+    assert [x["entry_id"] for x in board["entries"]] == [e[n] for n in AGREEMENT]  # a, b, c, d under fleet-mix-v1
+    assert [x["fuel_economy_mpg"]["value"] for x in board["entries"]] == pytest.approx([m for _, m in AGREEMENT.values()])
+    agreement = board["agreement"]
+    assert (agreement["reference"], agreement["reference_top_entry_id"], agreement["min_entries"]) == (
+        "fleet-mix-v1", e["a"], 3)
+    families = list(REGISTRY.families.values())
+    fleet = [f.fleet_distribution.id for f in families if f.fleet_distribution.id != "fleet-mix-v1"]
+    per_class = [d.id for f in families for d in f.distributions[1:]]
+    rows = {r["distribution_id"]: r for r in agreement["rows"]}
+    assert list(rows) == fleet + per_class  # each family's fleet mix first, the reference left out
+    assert len(rows) == len(DISTRIBUTIONS) - 1 and fleet[0] == "fleet-mix@pfm-v2"
+    assert [r["is_fleet_mix"] for r in rows.values()] == [d in fleet for d in rows]
+    assert rows["fleet-mix@pfm-v2"]["family_id"] == "pfm-v2" and rows["all-rav4-2019"]["family_id"] == "pfm-v1"
+    assert rows["all-rav4-2019"]["title"] == DISTRIBUTIONS["all-rav4-2019"].title
+
+    def fields(row):
+        return {k: row[k] for k in ("tau", "p_value", "n_entries", "top_entry_id", "same_top", "reason")}
+
+    # Four entries without ties: p is exact, from the 4! = 24 orders (2 as extreme as the same or the
+    # reversed order; 8 at least as extreme as one swap, both tails).
+    assert fields(rows["fleet-mix@pfm-v2"]) == _agreement_row(1.0, 2 / 24, 4, e["a"], True)
+    assert fields(rows["all-rav4-2019"]) == _agreement_row(-1.0, 2 / 24, 4, e["d"], False)  # reversed
+    assert fields(rows["all-compact-sedan"]) == _agreement_row(2 / 3, 8 / 24, 4, e["a"], True)  # (5 - 1) / 6
+    two = rows["all-class8-tractor-trailer@pfm-v2"]  # only a and b have a value: no tau
+    assert fields(two) == _agreement_row(None, None, 2, e["b"], False, two["reason"])
+    assert two["reason"] == "2 entries with a fleet mpg under both distributions; tau needs at least 3"
+    for dist in set(rows) - {"all-rav4-2019", "all-compact-sedan", "all-class8-tractor-trailer@pfm-v2"}:
+        assert fields(rows[dist]) == _agreement_row(1.0, 2 / 24, 4, e["a"], True), dist  # AGREEMENT_SHARE of each
+
+    other = _board(client, AGREEMENT_SCENARIO, distribution="all-rav4-2019")
+    assert [x["entry_id"] for x in other["entries"]] == [e[n] for n in "dcba"]  # ranked by its own distribution
+    assert other["agreement"] == agreement  # the same agreement whichever distribution is shown
+    three = _board(client)["agreement"]["rows"]  # ENTRIES_SCENARIO: 3 entries, all in the same order
+    assert {r["n_entries"] for r in three} == {3} and all(r["tau"] == pytest.approx(1.0) for r in three)
+
+
+def test_agreement_is_documented_in_the_openapi_models(client):
+    schemas = client.get("/openapi.json").json()["components"]["schemas"]
+    assert "Agreement" in str(schemas["Leaderboard"]["properties"]["agreement"])
+    assert "agreement" in schemas["Leaderboard"]["required"]
+    row = schemas["AgreementRow"]["properties"]
+    assert {"distribution_id", "family_id", "title", "is_fleet_mix", "tau", "p_value", "n_entries", "top_entry_id",
+            "same_top", "reason"} <= set(row)
+    assert "Kendall" in row["tau"]["description"] and "-1 = reversed" in row["tau"]["description"]
+    assert "FamilyFleetMpg" in str(schemas["RunView"]["properties"]["by_family"])
+    assert "FamilyEntryMpg" in str(schemas["EntryDetail"]["properties"]["by_family"])
+
+
+def test_run_and_entry_json_list_every_family_fleet_mix(client, agreement_case):
+    runs = agreement_case.runs
+    run = client.get(f"{API_PREFIX}/runs/{runs['a'][1]}").json()
+    assert run["baseline_run_id"] == runs["d"][1]
+    families = list(REGISTRY.families.values())
+    by_family = run["by_family"]
+    assert [(f["family_id"], f["distribution_id"]) for f in by_family] == [
+        (f.id, f.fleet_distribution.id) for f in families]
+    assert [f["family_title"] for f in by_family] == [f.title for f in families]
+    mpg, others = agreement_mpgs("a", 1)
+    base, base_others = agreement_mpgs("d", 1)
+    mine = {"fleet-mix-v1": mpg, **others}
+    theirs = {"fleet-mix-v1": base, **base_others}
+    for f in by_family:
+        d = f["distribution_id"]
+        assert f["fuel_economy_mpg"] == pytest.approx(mine[d]) and f["baseline_mpg"] == pytest.approx(theirs[d])
+        assert f["fuel_economy_mpg"] == pytest.approx(run["summary"]["fuel_economy_mpg"][d])  # as the run's KPIs
+        assert f["mpg_change_pct"] == pytest.approx(100 * (mine[d] / theirs[d] - 1))
+    assert by_family[0]["mpg_change_pct"] == pytest.approx(100 * (24.2 / 21.2 - 1))
+    assert by_family[1]["mpg_change_pct"] == pytest.approx(100 * (26.2 / 20.2 - 1))  # fleet-mix@pfm-v2
+    itself = client.get(f"{API_PREFIX}/runs/{runs['d'][1]}").json()["by_family"]  # the baseline against itself
+    assert [f["mpg_change_pct"] for f in itself] == [0.0] * len(families)
+
+    entry = client.get(f"{API_PREFIX}/entries/{agreement_case.entries['a']}").json()
+    assert [f["distribution_id"] for f in entry["by_family"]] == [f.fleet_distribution.id for f in families]
+    h = _t_half_width([24.0 + o for o in SEED_OFFSETS.values()])
+    for f, mean in zip(entry["by_family"], (24.0, 26.0), strict=False):
+        assert f["fuel_economy_mpg"]["value"] == pytest.approx(mean) and f["fuel_economy_mpg"]["n"] == 2
+        assert f["fuel_economy_mpg"]["high"] - f["fuel_economy_mpg"]["value"] == pytest.approx(h)
+    assert entry["by_family"][0]["fuel_economy_mpg"] == entry["ranked"]["fuel_economy_mpg"]  # as ranked
 
 
 def test_run_json_names_its_entry_reproduction_and_measured_penetration(client, fixed):

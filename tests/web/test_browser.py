@@ -1,7 +1,7 @@
 """The pages in headless Chromium (Debian package) driven by Playwright, against uvicorn on loopback.
 
 Screenshots go to ``artifacts/screenshots/`` as test artifacts. The rank-band test ranks hand-built
-runs with known fleet mpg (:func:`test_api.record_run`) on ``i210-5lane-v1``, which no other test
+runs with known fleet mpg (:func:`recorded.record_run`) on ``i210-5lane-v1``, which no other test
 of the session's server uses, so the tie it shows is certain.
 """
 
@@ -15,7 +15,7 @@ import httpx
 import pytest
 from conftest import SCENARIO
 from playwright.sync_api import expect, sync_playwright
-from test_api import record_run
+from recorded import AGREEMENT, AGREEMENT_SCENARIO, record_run
 
 from wavebench.sim.run import simulate
 from wavebench.web.paths import API_PREFIX
@@ -108,6 +108,10 @@ def test_leaderboard_rows_sort_search_and_open_entry_and_run(page, server, pipel
     expect(page).to_have_url(f"{server.url}/entries/{entry}")
     expect(page.locator("#entry")).to_have_attribute("data-loaded", "1")
     expect(page.locator(f'#entry-runs tr[data-run="{s.smooth}"]')).to_contain_text(message)
+    for family in httpx.get(f"{server.url}{API_PREFIX}/entries/{entry}", timeout=30).json()["by_family"]:
+        mean = family["fuel_economy_mpg"]["value"]  # one seed: no interval shown
+        expect(page.locator(f'#entry-families tr[data-family="{family["family_id"]}"] td.num')).to_have_text(
+            f"{mean:.2f}")
     _shot(page, "entry")
     page.locator(f'#entry-runs a[href="/runs/{s.smooth}"]').click()
     expect(page).to_have_url(f"{server.url}/runs/{s.smooth}")
@@ -129,7 +133,50 @@ def test_leaderboard_rows_sort_search_and_open_entry_and_run(page, server, pipel
                              ".map(k => l[k].title.text); })()")
     assert y_titles == ["vehicles", "samples", "samples", "samples"]  # fuel economy per vehicle, the rest per sample
     expect(page.locator("#by-time .plotly")).to_have_count(1)
+    run = httpx.get(f"{server.url}{API_PREFIX}/runs/{s.smooth}", timeout=30).json()
+    assert run["baseline_run_id"] == s.baseline and len(run["by_family"]) >= 2
+    for family in run["by_family"]:  # one row per energy-model family, drawn from the JSON's by_family
+        row = page.locator(f'#by-family tr[data-family="{family["family_id"]}"]')
+        expect(row.locator("td").nth(0)).to_have_text(family["distribution_id"])
+        expect(row.locator("td.mpg")).to_have_text(f"{family['fuel_economy_mpg']:.2f}")
+        expect(row.locator("td.baseline-mpg")).to_have_text(f"{family['baseline_mpg']:.2f}")
+        expect(row.locator("td.change")).to_have_text(_signed(family["mpg_change_pct"]))
+    expect(page.locator("#by-family tbody tr")).to_have_count(len(run["by_family"]))
     _shot(page, "run")
+
+
+def _signed(value: float, digits: int = 2) -> str:
+    """What the pages' ``signed`` shows: a + before a positive number."""
+    text = f"{value:.{digits}f}"
+    return f"+{text}" if value > 0 else text
+
+
+def test_agreement_table_is_drawn_from_the_leaderboard_json(page, server, agreement_case):
+    board = httpx.get(f"{server.url}{API_PREFIX}/leaderboard/{AGREEMENT_SCENARIO}", timeout=30).json()
+    rows = board["agreement"]["rows"]
+    page.goto(f"/leaderboard/{AGREEMENT_SCENARIO}")
+    table = page.locator("#agreement")
+    expect(table).to_have_attribute("data-loaded", str(len(rows)))
+    expect(page.locator("#agreement-section h2")).to_have_text("Agreement across energy models")
+    order = page.eval_on_selector_all("#agreement tbody tr", "trs => trs.map(tr => tr.dataset.distribution)")
+    assert order == [r["distribution_id"] for r in rows]  # each family's fleet mix first
+    for r in rows:
+        tr = table.locator(f'tr[data-distribution="{r["distribution_id"]}"]')
+        expect(tr.locator("td").nth(1)).to_have_text(r["family_id"])
+        expect(tr.locator("td.tau")).to_have_text("–" if r["tau"] is None else f"{r['tau']:.2f}")
+        expect(tr.locator("td.n-entries")).to_have_text(str(r["n_entries"]))
+        expect(tr.locator("td.same-top")).to_have_text("yes" if r["same_top"] else re.compile(r"^no: .+ wins$"))
+    rav4 = table.locator('tr[data-distribution="all-rav4-2019"]')
+    expect(rav4.locator("td.tau")).to_have_text("-1.00")  # the hand-built reversed order
+    expect(rav4.locator("td.same-top")).to_have_text(f"no: {AGREEMENT['d'][0]} wins")
+    expect(rav4.locator(f'td.same-top a[href="/entries/{agreement_case.entries["d"]}"]')).to_have_count(1)
+    expect(table.locator('tr[data-distribution="all-compact-sedan"] td.tau')).to_have_text("0.67")
+    expect(table.locator('tr[data-distribution="fleet-mix@pfm-v2"] td.tau')).to_have_text("1.00")
+    expect(table.locator('tr[data-distribution="fleet-mix@pfm-v2"] .badge')).to_have_text("fleet mix")
+    few = table.locator('tr[data-distribution="all-class8-tractor-trailer@pfm-v2"] td.tau')
+    expect(few).to_have_text("–")
+    expect(few).to_have_attribute("title", re.compile("tau needs at least 3"))
+    _shot(page, "leaderboard-agreement")
 
 
 #: Hand-built entries of the band test, fleet mpg per seed 1, 2, 3: ``first`` and ``second`` overlap.

@@ -24,6 +24,14 @@ function intervalRows(data) {
   return rows.join("");
 }
 
+// Mean fleet mpg under each energy-model family's fleet mix (the JSON's by_family), with its interval.
+function familyRows(data) {
+  const mpg = data.columns.find((c) => c.role === "rank");
+  return data.by_family.map((f) => `<tr data-family="${escapeHTML(f.family_id)}">` +
+    `<th title="${escapeHTML(f.family_title)}">${escapeHTML(f.family_id)}</th>` +
+    `<td>${escapeHTML(f.distribution_id)}</td><td class="num">${intervalHTML(f.fuel_economy_mpg, mpg)}</td></tr>`).join("");
+}
+
 // One row per run: id, seed, status, each of the JSON's run_columns (registry columns), reproduction.
 function runHead(data) {
   return "<tr><th>Run</th><th>Seed</th><th>Status</th>" +
@@ -47,6 +55,9 @@ async function load() {
   const data = await getJSON(root.dataset.api);
   document.getElementById("entry-rank").textContent = rankLine(data);
   document.querySelector("#entry-intervals tbody").innerHTML = intervalRows(data);
+  document.querySelector("#entry-families thead").innerHTML =
+    "<tr><th>Family</th><th>Distribution</th><th class=\"num\">Mean fleet mpg</th></tr>";
+  document.querySelector("#entry-families tbody").innerHTML = familyRows(data);
   document.querySelector("#entry-runs thead").innerHTML = runHead(data);
   document.querySelector("#entry-runs tbody").innerHTML = runRows(data);
   root.dataset.loaded = String(data.runs.length);

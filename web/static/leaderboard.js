@@ -1,5 +1,6 @@
 // Leaderboard page: one row per entry of the leaderboard JSON (interval columns from the KPI
-// registry's descriptions in its "columns"), in a DataTable; below, the runs awaiting re-processing.
+// registry's descriptions in its "columns"), in a DataTable; below, the agreement of the ranking
+// across energy models (the JSON's "agreement") and the runs awaiting re-processing.
 import DataTable from "/vendor/datatables.mjs";
 import { escapeHTML, fmt, getJSON, intervalHTML, intervalParts, paramsText, reproductionText } from "/static/api.js";
 
@@ -72,6 +73,44 @@ function awaitingList(board) {
     ` — <span class="stale-mark">${escapeHTML(a.note)}</span></li>`).join("");
 }
 
+// "0.67" for tau; "–" with the reason as a tooltip when it is null.
+function tauCell(row) {
+  if (row.tau === null || row.tau === undefined) {
+    return `<td class="num tau" title="${escapeHTML(row.reason || "")}">–</td>`;
+  }
+  return `<td class="num tau">${escapeHTML(fmt(row.tau, 2))}</td>`;
+}
+
+function pValueText(p) {
+  if (p === null || p === undefined) return "–";
+  return p < 0.001 ? "< 0.001" : fmt(p, 3);
+}
+
+function winnerCell(row, byId) {
+  if (row.same_top === null || row.same_top === undefined) return '<td class="same-top">–</td>';
+  if (row.same_top) return '<td class="same-top">yes</td>';
+  const top = byId.get(row.top_entry_id);
+  const name = top ? `${top.controller} ${shownParams(top)}`.trim() : row.top_entry_id;
+  return `<td class="same-top">no: <a class="entry-link" href="/entries/${encodeURIComponent(row.top_entry_id)}">` +
+    `${escapeHTML(name)}</a> wins</td>`;
+}
+
+function agreementTable(board) {
+  const agreement = board.agreement;
+  document.getElementById("agreement-reference").textContent = agreement.reference;
+  document.getElementById("agreement-min").textContent = String(agreement.min_entries);
+  const byId = new Map(board.entries.map((e) => [e.entry_id, e]));
+  const body = document.querySelector("#agreement tbody");
+  body.innerHTML = agreement.rows.map((row) =>
+    `<tr data-distribution="${escapeHTML(row.distribution_id)}" class="${row.is_fleet_mix ? "fleet-mix" : "per-class"}">` +
+    `<td><a href="?distribution=${encodeURIComponent(row.distribution_id)}" title="${escapeHTML(row.title)}">` +
+    `${escapeHTML(row.distribution_id)}</a>${row.is_fleet_mix ? ' <span class="badge">fleet mix</span>' : ""}</td>` +
+    `<td>${escapeHTML(row.family_id)}</td>${tauCell(row)}` +
+    `<td class="num p-value">${escapeHTML(pValueText(row.p_value))}</td>` +
+    `<td class="num n-entries">${escapeHTML(row.n_entries)}</td>${winnerCell(row, byId)}</tr>`).join("");
+  body.parentElement.dataset.loaded = String(agreement.rows.length);
+}
+
 function render(board) {
   const threshold = fmt(board.drop_threshold_pct, 0);
   document.querySelectorAll(".drop-threshold").forEach((el) => { el.textContent = threshold; });
@@ -83,6 +122,7 @@ function render(board) {
   const rank = board.columns.find((c) => c.role === "rank");
   baselineLine(board, rank);
   awaitingList(board);
+  agreementTable(board);
   const columns = [
     { title: "Rank", className: "dt-right rank" },
     { title: "Controller" },

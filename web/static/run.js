@@ -1,6 +1,6 @@
 // Run page: status, reproduction and KPIs from {API}/runs/{id}, plots from {API}/runs/{id}/plots/*,
 // beside the baseline's; links to the run's entry.
-import { API, escapeHTML, fmt, getJSON, paramsText } from "/static/api.js";
+import { API, escapeHTML, fmt, getJSON, paramsText, signed } from "/static/api.js";
 import { drawFlow, drawHistograms, drawProfiles, drawRegions, drawTimespace } from "/static/plots.js";
 
 const root = document.getElementById("run");
@@ -56,6 +56,20 @@ function distributionTable(run) {
   return `<thead>${head}</thead><tbody>${body}</tbody>`;
 }
 
+// Fleet mpg under each energy-model family's fleet mix, beside the scenario baseline's (the JSON's by_family).
+function familyTable(run) {
+  const hasBaseline = Boolean(run.baseline_run_id);
+  const head = "<tr><th>Family</th><th>Distribution</th><th class=\"num\">Fleet mpg</th>" +
+    (hasBaseline ? "<th class=\"num\">Baseline mpg</th><th class=\"num\">mpg change [%]</th>" : "") + "</tr>";
+  const body = run.by_family.map((f) => `<tr data-family="${escapeHTML(f.family_id)}">` +
+    `<th title="${escapeHTML(f.family_title)}">${escapeHTML(f.family_id)}</th>` +
+    `<td>${escapeHTML(f.distribution_id)}</td>` +
+    `<td class="num mpg">${escapeHTML(fmt(f.fuel_economy_mpg, 2))}</td>` +
+    (hasBaseline ? `<td class="num baseline-mpg">${escapeHTML(fmt(f.baseline_mpg, 2))}</td>` +
+      `<td class="num change">${escapeHTML(signed(f.mpg_change_pct, 2))}</td>` : "") + "</tr>").join("");
+  return `<thead>${head}</thead><tbody>${body}</tbody>`;
+}
+
 async function drawLane(lane, baselineId) {
   const [run, base] = await Promise.all([
     getJSON(`${api}/plots/timespace?lane=${lane}`),
@@ -104,6 +118,7 @@ async function follow() {
     if (run.status === "done") {
       document.querySelector("#kpis tbody").innerHTML = kpiRows(run);
       document.getElementById("by-distribution").innerHTML = distributionTable(run);
+      document.getElementById("by-family").innerHTML = familyTable(run);
       return drawAll(run);
     }
     if (run.status === "rejected" || run.status === "failed") {
