@@ -9,6 +9,7 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
+from wavebench.energy.families import REGISTRY
 from wavebench.energy.fuel_models import ENERGY_VERSION
 from wavebench.pipeline.catalog import Catalog
 from wavebench.pipeline.deps import Deps
@@ -46,6 +47,20 @@ def versions() -> tuple[str, str]:
     return ENERGY_VERSION, QUERY_VERSION
 
 
+def check_energy_models(settings: PipelineSettings) -> None:
+    """Refuse settings whose ``energy_models`` directory is not the one this process loaded.
+
+    The registry is read once, when ``wavebench.energy`` is first imported, from
+    ``WAVEBENCH_ENERGY_MODELS``; a directory given only to the settings later would be ignored.
+    """
+    wanted = Path(settings.energy_models).resolve() if settings.energy_models else None
+    loaded = Path(REGISTRY.directory).resolve() if REGISTRY.directory else None
+    if wanted != loaded:
+        raise ValueError(f"energy_models is {wanted or 'not set'} but this process loaded the energy-model families "
+                         f"of {loaded or 'the package only'}: set WAVEBENCH_ENERGY_MODELS before the process starts "
+                         "(or pass --energy-models to the command)")
+
+
 def fifo_hold(path: Path) -> Callable[[str], None]:
     """Block until a writer opens and then closes the FIFO at ``path`` (the ``hold_fifo`` hook)."""
     def hold(run_id: str) -> None:
@@ -58,6 +73,7 @@ def build_parts(settings: PipelineSettings):
     """``(store, queue, catalog, deps)`` for the settings' mode."""
     data_dir = Path(settings.data_dir)
     data_dir.mkdir(parents=True, exist_ok=True)
+    check_energy_models(settings)
     energy_version, query_version = versions()
     if settings.store == "local":
         queue = LocalQueue(data_dir / "queue.sqlite", max_receives=settings.max_receives,

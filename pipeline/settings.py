@@ -39,6 +39,9 @@ class PipelineSettings(BaseSettings):
             (:mod:`wavebench.pipeline.reproduce`); on by default.
         reproduce_delay_s: [s] on SQS, which has no priorities, the delay the pipeline's own
             jobs are sent with so that fresh uploads go first (the local queue uses a priority).
+        energy_models: directory of extra energy-model family files (``WAVEBENCH_ENERGY_MODELS``),
+            read when the process starts (``wavebench.energy.families``); every process that
+            computes or serves results must see the same one.
         hold_fifo: test hook: after claiming a run the handler blocks reading this FIFO until its
             writer closes it, so a test can kill a worker mid-run deterministically.
     """
@@ -61,6 +64,7 @@ class PipelineSettings(BaseSettings):
     reproduce: bool = True
     reproduce_delay_s: int = Field(default=60, ge=0, le=900)
     hold_fifo: Path | None = None
+    energy_models: Path | None = None
 
     @model_validator(mode="after")
     def _consistent(self) -> PipelineSettings:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import typer
 
 
@@ -18,3 +21,26 @@ def parse_param_pairs(pairs: list[str]) -> dict[str, str]:
             raise typer.BadParameter(f"expected K=V, got {item!r}", param_hint="--param")
         out[key.strip()] = value.strip()
     return out
+
+
+#: ``--energy-models DIR``: the directory of extra energy-model family files of a command that
+#: computes or serves results (``WAVEBENCH_ENERGY_MODELS``; docs/energy-models.md, "Family files").
+ENERGY_MODELS_HELP = ("Directory of extra energy-model family files (default: WAVEBENCH_ENERGY_MODELS); "
+                      "read once, when the command starts.")
+ENERGY_MODELS_ENV = "WAVEBENCH_ENERGY_MODELS"
+
+
+def use_energy_models(directory: Path | None) -> None:
+    """Make ``directory`` the family directory of this process and of the processes it starts.
+
+    Must run before anything imports ``wavebench.energy`` (the commands import it lazily): the
+    registry reads ``WAVEBENCH_ENERGY_MODELS`` once, at import.
+
+    Raises:
+        typer.BadParameter: the directory does not exist.
+    """
+    if directory is None:
+        return
+    if not directory.is_dir():
+        raise typer.BadParameter(f"{directory} is not a directory", param_hint="--energy-models")
+    os.environ[ENERGY_MODELS_ENV] = str(directory.resolve())

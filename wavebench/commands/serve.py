@@ -15,6 +15,8 @@ from pathlib import Path
 
 import typer
 
+from wavebench.options import ENERGY_MODELS_HELP, use_energy_models
+
 
 def _freeze() -> None:
     # Everything built so far lives as long as the process; moving it out of the collector's
@@ -41,6 +43,7 @@ def register(app: typer.Typer) -> None:
         host: str = typer.Option("127.0.0.1", help="Address to bind; keep 127.0.0.1 unless behind a proxy."),
         port: int = typer.Option(8000, min=0, max=65535, help="TCP port."),
         data: Path | None = typer.Option(None, "--data", help="Data directory (default: WAVEBENCH_DATA_DIR)."),
+        energy_models: Path | None = typer.Option(None, "--energy-models", help=ENERGY_MODELS_HELP),
         consumer: bool = typer.Option(True, "--consumer/--no-consumer",
                                       help="Process uploaded runs (in the server, or beside the workers)."),
         workers: int = typer.Option(1, min=1, help="Server processes sharing the socket."),
@@ -50,6 +53,7 @@ def register(app: typer.Typer) -> None:
         backlog: int = typer.Option(2048, min=1, help="Connections the kernel queues before uvicorn accepts."),
     ) -> None:
         """Serve the leaderboard, its JSON API and the upload endpoint."""
+        use_energy_models(energy_models)
         import uvicorn
 
         from wavebench.pipeline.service import create_pipeline

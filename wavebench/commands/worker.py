@@ -6,11 +6,14 @@ from pathlib import Path
 
 import typer
 
+from wavebench.options import ENERGY_MODELS_HELP, use_energy_models
+
 
 def register(app: typer.Typer) -> None:
     @app.command()
     def worker(
         data: Path | None = typer.Option(None, "--data", help="Data directory (default: WAVEBENCH_DATA_DIR)."),
+        energy_models: Path | None = typer.Option(None, "--energy-models", help=ENERGY_MODELS_HELP),
         s3_endpoint: str | None = typer.Option(None, "--s3-endpoint", help="S3/SQS endpoint URL (S3 mode)."),
         bucket: str | None = typer.Option(None, "--bucket", help="Bucket name (S3 mode)."),
         queue_url: str | None = typer.Option(None, "--queue-url", help="SQS queue URL (S3 mode)."),
@@ -27,6 +30,7 @@ def register(app: typer.Typer) -> None:
         S3 mode is chosen by --queue-url (or WAVEBENCH_STORE=s3); other settings come from
         WAVEBENCH_* variables.
         """
+        use_energy_models(energy_models)
         import logging
 
         from wavebench.core.errors import WavebenchError
