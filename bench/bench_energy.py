@@ -31,9 +31,14 @@ QUERIES = {
     "wb_fuel_rate_gps": "SELECT sum(wb_fuel_rate_gps(model_id, v, a)) FROM samples",
     "wb_power_w": "SELECT sum(wb_power_w(model_id, v, a)) FROM samples",
     "wb_infeasible": "SELECT count(*) FILTER (WHERE wb_infeasible(model_id, v, a)) FROM samples",
-    # Seven models per sample: the rate is per sample, so divide by seven for one model.
-    "wb_sample_energy (x7)": "SELECT sum(COLUMNS(e.*).fuel_rate_gps), count_if(COLUMNS(e.*).infeasible) "
-                             "FROM (SELECT wb_sample_energy(v, a) AS e FROM samples)",
+    # Every registered model per sample: the rate is per sample, so divide by their number for one.
+    f"wb_sample_energy (x{len(ENERGY_MODEL_IDS)})":
+        "SELECT sum(COLUMNS(e.*).fuel_rate_gps), count_if(COLUMNS(e.*).infeasible) "
+        "FROM (SELECT wb_sample_energy(v, a, g) AS e FROM samples)",
+    # As sql/kpi/vehicle_energy.sql runs it: the 2023 form's a_max in a projection of its own.
+    f"wb_sample_energy staged (x{len(ENERGY_MODEL_IDS)})":
+        "SELECT sum(COLUMNS(e.*).fuel_rate_gps), count_if(COLUMNS(e.*).infeasible) FROM (SELECT "
+        "wb_sample_energy(v, a, g, amax) AS e FROM (SELECT v, a, g, wb_sample_max_accel(v, g) AS amax FROM samples))",
     "python arrow udf": "SELECT sum(bench_fuel_rate_udf(model_id, v, a)) FROM samples",
 }
 
@@ -51,6 +56,7 @@ def samples(rows: int, seed: int = 0) -> pa.Table:
         "model_id": pa.array(np.array(ENERGY_MODEL_IDS, dtype=object)[model_index], pa.string()),
         "v": rng.uniform(0.0, 35.0, rows),
         "a": rng.uniform(-3.0, 3.0, rows),
+        "g": rng.uniform(-0.04, 0.04, rows),  # [rad] road grade
     })
 
 

@@ -130,10 +130,14 @@ def agreement(means: Mapping[str, Mapping[str, float]], reference: str = REFEREN
 
 def scenario_agreement(catalog, scenario_id: str, reference: str = REFERENCE,
                        registry: Registry = REGISTRY) -> dict[str, Any]:
-    """:func:`agreement` of one scenario's entries, from the catalog's KPI rows of every distribution.
+    """:func:`agreement` of one scenario's entries, from the catalog's fleet mpg of every distribution.
 
-    One catalog read per registered distribution; the leaderboard's cache keeps the answer until
-    the catalog changes, so this runs once per rendered leaderboard.
+    One catalog query for all distributions (:meth:`~wavebench.pipeline.catalog.Catalog.kpi_values`);
+    the leaderboard's cache keeps the answer until the catalog changes, so this runs once per
+    rendered leaderboard.
     """
-    means = {d.id: entry_means(catalog.kpi_rows(scenario_id, d.id)) for d in compared_distributions(registry)}
+    by_distribution: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for row in catalog.kpi_values(scenario_id, "fuel_economy_mpg"):
+        by_distribution[row["distribution_id"]].append(row)
+    means = {d.id: entry_means(by_distribution.get(d.id, ()), column="value") for d in compared_distributions(registry)}
     return agreement(means, reference, registry)

@@ -119,6 +119,14 @@ class Catalog:
             out.append(row)
         return out
 
+    def kpi_values(self, scenario_id: str, column: str) -> list[dict]:
+        """One KPI column of every done run of a scenario under every distribution, in one query:
+        ``{distribution_id, run_id, entry_id, value, stale}`` per (run, distribution)."""
+        return [{"distribution_id": r["distribution_id"], "run_id": r["run_id"], "entry_id": r["entry_id"],
+                 "value": r["value"],
+                 "stale": r["energy_version"] != self.energy_version or r["query_version"] != self.query_version}
+                for r in self._exec("kpi_values", {"scenario_id": scenario_id, "column": column})]
+
     def seed_runs(self, scenario_id: str, entry_id: str, seed: int) -> list[str]:
         """Ids of the live runs (queued, processing, done) of an entry with this seed, oldest first."""
         return [r["run_id"] for r in self._exec("seed_runs", {"scenario_id": scenario_id, "entry_id": entry_id,

@@ -72,6 +72,15 @@ LEFT JOIN baselines b ON b.scenario_id = r.scenario_id AND b.run_id = r.run_id
 WHERE r.scenario_id = :scenario_id AND r.status = 'done' AND k.distribution_id = :distribution_id
 ORDER BY r.created_at, r.run_id;
 
+-- name: kpi_values
+-- One figure of every done run of a scenario under every distribution, without parsing the rows
+-- in Python: what the agreement across energy models ranks by.
+SELECT k.distribution_id, k.run_id, json_extract(k.row, '$.entry_id') AS entry_id,
+       json_extract(k.row, '$.' || :column) AS value, r.energy_version, r.query_version
+FROM run_kpis k
+JOIN runs r ON r.run_id = k.run_id
+WHERE r.scenario_id = :scenario_id AND r.status = 'done';
+
 -- name: seed_runs
 -- Live runs (queued, processing or done) of one entry with one seed, oldest first.
 SELECT run_id, status, created_at FROM runs
