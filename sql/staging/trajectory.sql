@@ -1,4 +1,4 @@
--- trajectory: the submitted run, column by column as pipeline/schema.py defines it.
+-- trajectory: the submitted run, column by column as core/trajectory.py (SCHEMA) defines it.
 -- Purpose: the one place the SQL touches the file; naming every column makes a file that breaks
 --          the contract (or a query that misspells a column) fail at bind time.
 -- Grain:   one row per vehicle per simulation step, warm-up included.
