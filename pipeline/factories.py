@@ -5,6 +5,7 @@ Nothing is created at import time; every process builds its own parts from its s
 
 from __future__ import annotations
 
+import contextlib
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -72,7 +73,9 @@ def fifo_hold(path: Path) -> Callable[[str], None]:
 def build_parts(settings: PipelineSettings):
     """``(store, queue, catalog, deps)`` for the settings' mode."""
     data_dir = Path(settings.data_dir)
-    data_dir.mkdir(parents=True, exist_ok=True)
+    data_dir.mkdir(parents=True, exist_ok=True, mode=0o700)
+    with contextlib.suppress(PermissionError):  # a directory someone else owns keeps its mode
+        data_dir.chmod(0o700)  # tokens, uploads and results: the owner's only
     check_energy_models(settings)
     energy_version, query_version = versions()
     if settings.store == "local":

@@ -44,3 +44,9 @@ def use_energy_models(directory: Path | None) -> None:
     if not directory.is_dir():
         raise typer.BadParameter(f"{directory} is not a directory", param_hint="--energy-models")
     os.environ[ENERGY_MODELS_ENV] = str(directory.resolve())
+
+
+def private_files() -> None:
+    """Files this process creates are its owner's only (0600, directories 0700): the data
+    directory holds token digests, uploads and results."""
+    os.umask(0o077)

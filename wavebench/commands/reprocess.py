@@ -16,7 +16,7 @@ from typing import Any
 
 import typer
 
-from wavebench.options import ENERGY_MODELS_HELP, use_energy_models
+from wavebench.options import ENERGY_MODELS_HELP, private_files, use_energy_models
 
 
 def default_workers() -> int:
@@ -58,6 +58,7 @@ def register(app: typer.Typer) -> None:
           wavebench reprocess --run r20261212T003000-1a2b3c4d --json --data data/mine
         """
         use_energy_models(energy_models)
+        private_files()
         from wavebench.core.errors import WavebenchError
         from wavebench.pipeline.reprocess import counts, run_targets
         from wavebench.pipeline.service import create_pipeline

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import typer
 
-from wavebench.options import ENERGY_MODELS_HELP, use_energy_models
+from wavebench.options import ENERGY_MODELS_HELP, private_files, use_energy_models
 
 
 def _freeze() -> None:
@@ -54,6 +54,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Serve the leaderboard, its JSON API and the upload endpoint."""
         use_energy_models(energy_models)
+        private_files()
         import uvicorn
 
         from wavebench.pipeline.service import create_pipeline

@@ -11,8 +11,10 @@ token_app = typer.Typer(help="Create and list API tokens (stored hashed in the d
 
 
 def _data_dir(data: Path | None) -> Path:
+    from wavebench.options import private_files
     from wavebench.pipeline.settings import load_settings
 
+    private_files()
     return load_settings(data_dir=data).data_dir
 
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from wavebench.options import ENERGY_MODELS_HELP, use_energy_models
+from wavebench.options import ENERGY_MODELS_HELP, private_files, use_energy_models
 
 
 def register(app: typer.Typer) -> None:
@@ -31,6 +31,7 @@ def register(app: typer.Typer) -> None:
         WAVEBENCH_* variables.
         """
         use_energy_models(energy_models)
+        private_files()
         import logging
 
         from wavebench.core.errors import WavebenchError
