@@ -26,6 +26,7 @@ from wavebench.web.cache import RenderCache
 from wavebench.web.fastpath import FastReads
 from wavebench.web.paths import API_PREFIX
 from wavebench.web.schemas import ErrorResponse
+from wavebench.web.security import with_headers
 from wavebench.web.settings import WebSettings
 
 _HERE = Path(__file__).parent
@@ -42,6 +43,8 @@ class LeaderboardApp(FastAPI):
     fast_reads: FastReads | None = None
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http":
+            send = with_headers(send)  # the security headers, on the fast path's answers too
         if self.fast_reads is None or not await self.fast_reads.answer(scope, send):
             await super().__call__(scope, receive, send)
 

@@ -294,3 +294,28 @@ def test_submit_form_shows_the_error_of_a_bad_token(page, server):
     page.click("#submit-button")
     expect(page.locator("#submit-status")).to_contain_text("401")
     expect(page.locator("#submit-status")).to_have_attribute("data-status", "error")
+
+
+def test_every_page_works_under_its_content_security_policy(page, server):
+    """The pages satisfy the policy they are served with: no violation, plots and tables drawn."""
+    s = server.seeded
+    violations: list[str] = []
+    page.add_init_script("document.addEventListener('securitypolicyviolation', e => "
+                         "console.error('CSP violation: ' + e.violatedDirective + ' ' + e.blockedURI))")
+    page.on("console", lambda msg: violations.append(msg.text) if "CSP violation" in msg.text
+            or "Content Security Policy" in msg.text else None)
+    entry = _entry_of(server, s.smooth)
+    for path, ready in (("/", "tr[data-scenario]"), (f"/leaderboard/{SCENARIO}", "#leaderboard[data-loaded] tbody tr"),
+                        (f"/entries/{entry}", "#entry[data-loaded='1']"), (f"/runs/{s.smooth}", ".plotly"),
+                        (f"/compare?runs={s.smooth},{s.rough}", "#compare-plots .plotly"), ("/submit", "form")):
+        answer = page.goto(path)
+        headers = answer.headers
+        assert "script-src 'self'" in headers["content-security-policy"], path
+        assert "frame-ancestors 'none'" in headers["content-security-policy"], path
+        assert headers["x-content-type-options"] == "nosniff" and headers["x-frame-options"] == "DENY", path
+        page.wait_for_selector(ready, state="attached")
+    assert violations == []
+    # A cached read on the fast path carries the headers too.
+    for _ in range(2):
+        fast = httpx.get(f"{server.url}{API_PREFIX}/leaderboard/{SCENARIO}", timeout=30)
+    assert fast.headers["x-content-type-options"] == "nosniff" and "content-security-policy" in fast.headers
