@@ -73,5 +73,15 @@ class PayloadTooLarge(WavebenchError):
     status, code = 413, "payload_too_large"
 
 
+class TooManyRequests(WavebenchError):
+    """A client over its write rate; ``retry_after_s`` [s] says when it may write again."""
+
+    status, code = 429, "too_many_requests"
+
+    def __init__(self, message: str, retry_after_s: float) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s
+
+
 class Conflict(WavebenchError):
     status, code = 409, "conflict"

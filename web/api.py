@@ -20,7 +20,7 @@ from wavebench.pipeline.service import Pipeline
 from wavebench.web import plots, views
 from wavebench.web.cache import RenderCache
 from wavebench.web.conditional import cached_response
-from wavebench.web.deps import Admin, LeaderboardCacheDep, PipelineDep, SettingsDep, Submitter
+from wavebench.web.deps import LeaderboardCacheDep, PipelineDep, SettingsDep, WritingAdmin, WritingSubmitter
 from wavebench.web.fastpath import PASS, CachedRead
 from wavebench.web.paths import API_PREFIX
 from wavebench.web.schemas import (
@@ -118,7 +118,7 @@ def create_router() -> APIRouter:
         ),
     )
     async def submit(request: Request, response: Response, pipeline: PipelineDep, settings: SettingsDep,
-                     principal: Submitter) -> Accepted:
+                     principal: WritingSubmitter) -> Accepted:
         upload = await receive(request, pipeline, settings.max_upload_bytes)
         try:
             upload.spool.flush()
@@ -145,7 +145,7 @@ def create_router() -> APIRouter:
 
     @api.post("/runs/{run_id}/baseline", tags=["admin"], response_model=RunView,
               responses={**_ADMIN, **_NOT_FOUND}, summary="Make a done run its scenario's baseline")
-    def set_baseline(pipeline: PipelineDep, cache: LeaderboardCacheDep, run_id: str, _: Admin) -> RunView:
+    def set_baseline(pipeline: PipelineDep, cache: LeaderboardCacheDep, run_id: str, _: WritingAdmin) -> RunView:
         pipeline.set_baseline(run_id)
         cache.clear()
         return views.run(pipeline, run_id)
@@ -156,7 +156,7 @@ def create_router() -> APIRouter:
                            "(`POST /reprocess` with `run_id`); the answer is the run as it is now with the "
                            "job's id, and `Location` names the job to follow. The leaderboard shows the new "
                            "results once the run is done."))
-    def reprocess(response: Response, pipeline: PipelineDep, run_id: str, _: Admin) -> ReprocessAccepted:
+    def reprocess(response: Response, pipeline: PipelineDep, run_id: str, _: WritingAdmin) -> ReprocessAccepted:
         job = pipeline.start_reprocess(run_id=run_id)
         job_url = _job_url(job["job_id"])
         response.headers["Location"] = job_url
@@ -172,7 +172,7 @@ def create_router() -> APIRouter:
                            "`\"dry_run\": true`. Answers at once: one queue message per run is sent to the "
                            "pipeline's consumers, and `Location` names the job (`GET /jobs/{job_id}`). A dry run "
                            "answers 200 with the runs that would be re-processed and why, and queues nothing."))
-    def reprocess_many(body: ReprocessRequest, response: Response, pipeline: PipelineDep, _: Admin) -> JobView:
+    def reprocess_many(body: ReprocessRequest, response: Response, pipeline: PipelineDep, _: WritingAdmin) -> JobView:
         job = pipeline.start_reprocess(run_id=body.run_id, scenario_id=body.scenario_id, all=body.all,
                                        dry_run=body.dry_run)
         if body.dry_run:
@@ -189,7 +189,7 @@ def create_router() -> APIRouter:
 
     @api.delete("/runs/{run_id}", status_code=204, tags=["admin"], responses={**_ADMIN, **_NOT_FOUND},
                 summary="Delete a run, its raw upload and its results")
-    def delete_run(pipeline: PipelineDep, cache: LeaderboardCacheDep, run_id: str, _: Admin) -> Response:
+    def delete_run(pipeline: PipelineDep, cache: LeaderboardCacheDep, run_id: str, _: WritingAdmin) -> Response:
         pipeline.delete_run(run_id)
         cache.clear()
         return Response(status_code=204)

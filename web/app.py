@@ -25,6 +25,7 @@ from wavebench.web.auth import TokenStore
 from wavebench.web.cache import RenderCache
 from wavebench.web.fastpath import FastReads
 from wavebench.web.paths import API_PREFIX
+from wavebench.web.ratelimit import RateLimiter
 from wavebench.web.schemas import ErrorResponse
 from wavebench.web.security import with_headers
 from wavebench.web.settings import WebSettings
@@ -94,6 +95,8 @@ def create_app(settings: WebSettings | None = None, pipeline: Pipeline | None = 
     app.state.templates = Jinja2Templates(directory=_HERE / "templates")
     app.state.templates.env.globals["api_prefix"] = API_PREFIX  # the scripts read it from the page
     app.state.fast_read_hits = Counter()
+    app.state.write_limits = {"token": RateLimiter(settings.write_limit_per_minute_token, "token"),
+                              "address": RateLimiter(settings.write_limit_per_minute_address, "address")}
     if settings.fast_reads:
         app.fast_reads = FastReads([api.fast_leaderboard(pipeline, app.state.leaderboards),
                                     pages.fast_leaderboard_page(app.state.pages)],

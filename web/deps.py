@@ -64,3 +64,26 @@ Submitter = Annotated[Principal, Depends(require_submitter)]
 
 #: The holder of a valid admin token (401 without a valid token, 403 for a submitter's).
 Admin = Annotated[Principal, Depends(require_admin)]
+
+
+def _limited(request: Request, principal: Principal) -> Principal:
+    limits = request.app.state.write_limits
+    limits["address"].take(request.client.host if request.client else "-")
+    limits["token"].take(principal.name)
+    return principal
+
+
+def limited_submitter(request: Request, principal: Submitter) -> Principal:
+    """:data:`Submitter`, within the write rate limits of its token and address (429 beyond)."""
+    return _limited(request, principal)
+
+
+def limited_admin(request: Request, principal: Admin) -> Principal:
+    """:data:`Admin`, within the write rate limits of its token and address (429 beyond)."""
+    return _limited(request, principal)
+
+
+#: A submitter making a write: counted against the rate limits.
+WritingSubmitter = Annotated[Principal, Depends(limited_submitter)]
+#: An admin making a write: counted against the rate limits.
+WritingAdmin = Annotated[Principal, Depends(limited_admin)]

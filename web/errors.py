@@ -9,6 +9,7 @@ asking for an HTML page gets the same message rendered as a page.
 from __future__ import annotations
 
 import logging
+import math
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -61,7 +62,8 @@ def render(request: Request, error: WavebenchError) -> Response:
         return templates.TemplateResponse(request, "error.html",
                                           {"status": error.status, "message": error.message, "json_url": None},
                                           status_code=error.status)
-    return JSONResponse(error.to_dict(), status_code=error.status)
+    headers = {"Retry-After": str(max(1, math.ceil(error.retry_after_s)))} if hasattr(error, "retry_after_s") else None
+    return JSONResponse(error.to_dict(), status_code=error.status, headers=headers)
 
 
 def install(app: FastAPI) -> None:

@@ -20,8 +20,13 @@ class WebSettings(PipelineSettings):
         fast_reads: answer fresh cache hits of the leaderboard JSON and page before FastAPI
             routes them (:mod:`wavebench.web.fastpath`); off, every request goes through the routes, with
             the same answers, only slower.
+        write_limit_per_minute_token, write_limit_per_minute_address: writes (uploads and admin
+            actions) a token, and a client address, may make per minute (:mod:`wavebench.web.ratelimit`;
+            0: no limit).
     """
 
     run_consumer: bool = True
     cors_origins: list[str] = Field(default_factory=list)
     fast_reads: bool = True
+    write_limit_per_minute_token: int = Field(default=120, ge=0)
+    write_limit_per_minute_address: int = Field(default=600, ge=0)
