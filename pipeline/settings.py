@@ -11,6 +11,16 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from wavebench.core.errors import InvalidInput
 
+#: [bytes] default of ``max_line_bytes``: a trajectory row is ~100 bytes and a provenance line at
+#: most 64 KiB, so 1 MiB is far beyond any real line and small next to the 8 MiB CSV read block.
+MAX_LINE_BYTES = 1 << 20
+#: [bytes] default of ``max_decompressed_bytes``: 8 × the default ``max_upload_bytes`` (2 GiB).
+#: Trajectory CSV compresses about 4-6× with gzip, so a legitimate upload at the size limit fits;
+#: a gzip bomb (up to ~1000×) is stopped after reading at most this much.
+MAX_DECOMPRESSED_BYTES = 16 * 1024**3
+#: Default of ``max_filename_chars``: the common file-system limit for one name.
+MAX_FILENAME_CHARS = 255
+
 # S3's bucket naming rules, minus the rarely used dotted form.
 _BUCKET = re.compile(r"^[a-z0-9][a-z0-9-]{1,61}[a-z0-9]$")
 
@@ -27,6 +37,14 @@ class PipelineSettings(BaseSettings):
         queue_url: SQS queue URL fed by the bucket's notification (s3 mode only).
         region: AWS region.
         max_upload_bytes: [bytes] largest accepted upload.
+        max_line_bytes: [bytes] longest line of a CSV trajectory (and longest stretch of an XML
+            one without a complete element); a longer one rejects the run. It bounds the memory
+            one line can take and keeps the reader's buffering linear.
+        max_decompressed_bytes: [bytes] most bytes a trajectory may hold once decompressed
+            (gzip CSV/XML; plain files count their own size); more rejects the run. Default
+            ``MAX_DECOMPRESSED_BYTES``: 8 × the default upload limit, room for any real gzip CSV
+            at that limit, while a gzip bomb stops there instead of running for hours.
+        max_filename_chars: longest file name an upload may give; a longer one is refused.
         max_receives: a message received this many times without success goes to the dead-letter
             queue (SQS: the queue's RedrivePolicy maxReceiveCount).
         visibility_timeout_s: [s] how long a received message stays hidden; a worker killed
@@ -37,6 +55,10 @@ class PipelineSettings(BaseSettings):
         worker_threads: receive loops of one worker process.
         reproduce: re-simulate every done run whose provenance allows it and compare its KPIs
             (:mod:`wavebench.pipeline.reproduce`); on by default.
+        lease_s: [s] a consumer holds the messages it received for this long and extends the
+            hold every third of it while it handles them, so the messages of a consumer that
+            crashed come back to the queue within ``lease_s`` (``visibility_timeout_s`` stays the
+            queue's own default, for receivers that do not extend).
         reproduce_delay_s: [s] on SQS, which has no priorities, the delay the pipeline's own
             jobs are sent with so that fresh uploads go first (the local queue uses a priority).
         energy_models: directory of extra energy-model family files (``WAVEBENCH_ENERGY_MODELS``),
@@ -55,6 +77,9 @@ class PipelineSettings(BaseSettings):
     queue_url: str | None = None
     region: str = "us-east-1"
     max_upload_bytes: int = Field(default=2 * 1024**3, gt=0)
+    max_line_bytes: int = Field(default=MAX_LINE_BYTES, ge=1024)
+    max_decompressed_bytes: int = Field(default=MAX_DECOMPRESSED_BYTES, gt=0)
+    max_filename_chars: int = Field(default=MAX_FILENAME_CHARS, ge=16, le=4096)
     max_receives: int = Field(default=5, ge=1, le=1000)
     visibility_timeout_s: int = Field(default=300, ge=1, le=43200)
     retry_delay_s: int = Field(default=2, ge=0, le=43200)
@@ -62,6 +87,7 @@ class PipelineSettings(BaseSettings):
     poll_interval_s: float = Field(default=0.25, gt=0, le=60)
     worker_threads: int = Field(default=1, ge=1, le=64)
     reproduce: bool = True
+    lease_s: int = Field(default=30, ge=3, le=43200)
     reproduce_delay_s: int = Field(default=60, ge=0, le=900)
     hold_fifo: Path | None = None
     energy_models: Path | None = None

@@ -1,5 +1,9 @@
 """The consumer: receive queue messages, hand them to the handler as SQS events, delete on success.
 
+Received messages are leased for ``lease_s`` and the lease is extended every third of it while
+the batch is handled (a heartbeat thread), so a consumer killed mid-batch holds none of them for
+longer than ``lease_s``: another consumer takes them up then.
+
 Runs as a thread inside the web app (embedded default), as ``wavebench worker`` in its own
 process, or not at all on AWS (Lambda's SQS event source does this job there). A message the
 handler fails on is left on the queue and shown again after ``retry_delay_s``; the queue
@@ -43,18 +47,22 @@ class Worker:
     def poll_once(self, *, wait_s: float | None = None, max_messages: int = BATCH) -> int:
         """One receive and its handling; returns the number of messages received."""
         wait = self.settings.wait_time_s if wait_s is None else wait_s
-        messages = self.queue.receive(max_messages, wait_s=wait, visibility_s=self.settings.visibility_timeout_s)
+        lease_s = self.settings.lease_s
+        messages = self.queue.receive(max_messages, wait_s=wait, visibility_s=lease_s)
         if not messages:
             return 0
         event = events.sqs_event([(m.message_id, m.receipt, m.body, m.receive_count) for m in messages],
                                  queue_arn=self.queue.arn, region=self.settings.region)
-        response = handler(event, None, self.deps)
+        started = time.monotonic()
+        with _Lease(self.queue, [m.receipt for m in messages], lease_s):
+            response = handler(event, None, self.deps)
         failed = {f["itemIdentifier"] for f in response.get("batchItemFailures", [])}
         for m in messages:
             if m.message_id in failed:
                 self.queue.change_visibility(m.receipt, self.settings.retry_delay_s)
             else:
                 self.queue.delete(m.receipt)
+        log.info("handled %d message(s) in %.2f s, %d to retry", len(messages), time.monotonic() - started, len(failed))
         return len(messages)
 
     def run(self, *, once: bool = False, max_messages: int | None = None, timeout_s: float | None = None,
@@ -149,6 +157,32 @@ class Worker:
         if self._thread is not None:
             self._thread.join(timeout_s)
             self._thread = None
+
+
+class _Lease:
+    """Keeps received messages hidden while they are handled: extends their visibility to
+    ``lease_s`` every third of it, from a thread, until the ``with`` block ends."""
+
+    def __init__(self, queue, receipts: list[str], lease_s: float) -> None:
+        self.queue, self.receipts, self.lease_s = queue, receipts, lease_s
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._beat, name="wavebench-lease", daemon=True)
+
+    def __enter__(self) -> _Lease:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._done.set()
+        self._thread.join()
+
+    def _beat(self) -> None:
+        while not self._done.wait(self.lease_s / 3):
+            for receipt in self.receipts:
+                try:
+                    self.queue.change_visibility(receipt, self.lease_s)
+                except Exception as exc:  # a blip: the next beat tries again, within the lease
+                    log.warning("could not extend a message lease: %s", exc)
 
 
 class _Counter:
