@@ -57,8 +57,8 @@ class PipelineSettings(BaseSettings):
             (:mod:`wavebench.pipeline.reproduce`); on by default.
         lease_s: [s] a consumer holds the messages it received for this long and extends the
             hold every third of it while it handles them, so the messages of a consumer that
-            crashed come back to the queue within ``lease_s`` (``visibility_timeout_s`` stays the
-            queue's own default, for receivers that do not extend).
+            crashed come back to the queue within ``lease_s`` (or ``visibility_timeout_s`` when
+            that is shorter; it stays the queue's own default, for receivers that do not extend).
         reproduce_delay_s: [s] on SQS, which has no priorities, the delay the pipeline's own
             jobs are sent with so that fresh uploads go first (the local queue uses a priority).
         energy_models: directory of extra energy-model family files (``WAVEBENCH_ENERGY_MODELS``),

@@ -47,7 +47,8 @@ class Worker:
     def poll_once(self, *, wait_s: float | None = None, max_messages: int = BATCH) -> int:
         """One receive and its handling; returns the number of messages received."""
         wait = self.settings.wait_time_s if wait_s is None else wait_s
-        lease_s = self.settings.lease_s
+        # A short visibility timeout (tests, impatient deployments) shortens the lease too.
+        lease_s = min(self.settings.lease_s, self.settings.visibility_timeout_s)
         messages = self.queue.receive(max_messages, wait_s=wait, visibility_s=lease_s)
         if not messages:
             return 0
