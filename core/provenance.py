@@ -19,6 +19,7 @@ import gzip
 import hashlib
 import json
 import math
+import zlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -173,10 +174,11 @@ def from_csv_head(head: bytes, where: str) -> dict[str, Any] | None:
     return decode(head[len(CSV_PREFIX):end].rstrip(b"\r"), where)
 
 
-def read(path: str | Path) -> dict[str, Any] | None:
+def read(path: str | Path, name: str | None = None) -> dict[str, Any] | None:
     """The record of a trajectory file (Parquet, CSV or gzip CSV), or None when it carries none.
 
     Only the footer (Parquet) or the first line (CSV) is read, so this is cheap for any size.
+    ``name`` is what messages call the file (the client's file name of a spooled upload).
 
     Raises:
         ProvenanceError: a record that is there but not readable.
@@ -184,7 +186,7 @@ def read(path: str | Path) -> dict[str, Any] | None:
     path = Path(path)
     with path.open("rb") as fh:
         magic = fh.read(4)
-    where = path.name
+    where = name or path.name
     if magic == b"PAR1":
         try:
             metadata = pq.read_metadata(path).metadata
@@ -195,6 +197,6 @@ def read(path: str | Path) -> dict[str, Any] | None:
     try:
         with opener(path, "rb") as fh:
             head = fh.read(MAX_BYTES + len(CSV_PREFIX) + 2)
-    except (OSError, EOFError) as exc:
+    except (OSError, EOFError, zlib.error) as exc:  # a damaged gzip stream raises zlib.error
         raise ProvenanceError(f"{where}: not readable ({exc})") from None
     return from_csv_head(head, f"{where}, line 1")

@@ -7,19 +7,28 @@ gzip compression is recognised by its magic bytes either way). The content then 
 dialect: a CSV header or Parquet schema with ``timestep_time``/``vehicle_id`` is SUMO FCD
 output, anything else is our own contract (``wavebench.core.trajectory``, aliases accepted); an XML file
 must have SUMO's ``<fcd-export>`` root.
+
+A file that cannot be decoded (damaged gzip, invalid XML, bytes that are not text) is the
+submitter's mistake: every such error (``DECODE_ERRORS``) becomes a ``TrajectoryError`` naming the
+file, so the run is rejected rather than retried. ``ReadLimits`` bound what a file may take.
 """
 
 from __future__ import annotations
 
 import gzip
 import xml.etree.ElementTree as ET
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
+from xml.parsers import expat
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from wavebench.core import trajectory as contract
 from wavebench.core.errors import Problem, TrajectoryError
+from wavebench.pipeline.settings import MAX_DECOMPRESSED_BYTES, MAX_LINE_BYTES, PipelineSettings
 
 #: Format names accepted by ``fmt=`` and written into conversion reports.
 CSV, PARQUET = "csv", "parquet"
@@ -65,6 +74,85 @@ _PARQUET_MAGIC = b"PAR1"
 _SNIFF_BYTES = 1 << 17  # room for a provenance line (at most 64 KiB) before the header
 _DELIMITERS = (",", ";", "\t")
 
+#: Errors of decoding a submitter's file: damaged gzip (``zlib.error``; ``gzip.BadGzipFile`` and
+#: pyarrow's ``CompressedInputStream`` raise ``OSError``; a truncated stream ``EOFError``), text that
+#: is not UTF-8, malformed XML, a CSV pyarrow cannot parse.
+DECODE_ERRORS: tuple[type[BaseException], ...] = (
+    zlib.error, EOFError, OSError, UnicodeDecodeError, ET.ParseError, expat.ExpatError, pa.ArrowInvalid)
+
+
+def decode_problem(exc: BaseException) -> str:
+    """What a ``DECODE_ERRORS`` error says about the file, for a submitter."""
+    if isinstance(exc, ET.ParseError | expat.ExpatError):
+        return f"not well-formed XML ({exc})"
+    if isinstance(exc, zlib.error | EOFError | gzip.BadGzipFile):
+        return f"not a readable gzip file ({exc})"
+    if isinstance(exc, UnicodeDecodeError):
+        return f"not UTF-8 text ({exc})"
+    return f"the file cannot be read: {exc}"
+
+
+@dataclass(frozen=True)
+class ReadLimits:
+    """How much of a file the readers take before rejecting it (``PipelineSettings``).
+
+    Attributes:
+        max_line_bytes: [bytes] longest CSV line (newline not counted); for XML, the most bytes
+            read without a complete element.
+        max_decompressed_bytes: [bytes] most bytes read from the file after decompression.
+    """
+
+    max_line_bytes: int = MAX_LINE_BYTES
+    max_decompressed_bytes: int = MAX_DECOMPRESSED_BYTES
+
+    @classmethod
+    def of(cls, settings: PipelineSettings | None) -> ReadLimits:
+        """The limits of ``settings``; the defaults when there are none."""
+        if settings is None:
+            return cls()
+        return cls(settings.max_line_bytes, settings.max_decompressed_bytes)
+
+
+class LimitExceeded(TrajectoryError):
+    """The file breaks a :class:`ReadLimits` limit: the submitter's to fix, so a rejection."""
+
+    def __init__(self, file: str, message: str) -> None:
+        super().__init__(f"{file}: {message}", [Problem(message, file)])
+
+
+def too_large(file: str, limits: ReadLimits) -> LimitExceeded:
+    return LimitExceeded(file, f"holds more than max_decompressed_bytes = {limits.max_decompressed_bytes} bytes "
+                               "(after decompression)")
+
+
+class CountingReader:
+    """A binary file that raises :class:`LimitExceeded` past the limits (for XML's ``iterparse``).
+
+    ``mark()`` is called whenever a complete element was parsed; more than ``max_line_bytes``
+    read since the last mark is one element (or text) too long.
+    """
+
+    def __init__(self, f: BinaryIO, file: str, limits: ReadLimits) -> None:
+        self._f, self._file, self._limits = f, file, limits
+        self.total = 0
+        self._marked = 0
+
+    def mark(self) -> None:
+        self._marked = self.total
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._f.read(n)
+        self.total += len(data)
+        if self.total > self._limits.max_decompressed_bytes:
+            raise too_large(self._file, self._limits)
+        if self.total - self._marked > self._limits.max_line_bytes + len(data):
+            # A whole read beyond the limit without one element: no real SUMO record is that long.
+            raise LimitExceeded(self._file, "an XML element (or the text between two) is longer than "
+                                            f"max_line_bytes = {self._limits.max_line_bytes} bytes")
+        return data
+
+
+
 
 @dataclass(frozen=True)
 class SourceSpec:
@@ -77,6 +165,7 @@ class SourceSpec:
         delimiter: CSV field separator (SUMO writes ``;``); unused for other formats.
         renames: source column name → contract column name, for the columns that are read.
         ignored: source columns that are not part of the contract.
+        limits: what the readers take before rejecting the file.
     """
 
     path: Path
@@ -85,6 +174,7 @@ class SourceSpec:
     delimiter: str = ","
     renames: dict[str, str] = field(default_factory=dict)
     ignored: tuple[str, ...] = ()
+    limits: ReadLimits = field(default_factory=ReadLimits)
 
     @property
     def is_sumo(self) -> bool:
@@ -117,8 +207,8 @@ def _head(path: Path) -> tuple[bytes, str | None]:
         with gzip.open(path, "rb") as g:
             try:
                 return g.read(_SNIFF_BYTES), "gzip"
-            except (OSError, EOFError) as exc:
-                raise _fail(path, f"not a readable gzip file ({exc})") from exc
+            except DECODE_ERRORS as exc:
+                raise _fail(path, decode_problem(exc)) from exc
     with open(path, "rb") as f:
         return f.read(_SNIFF_BYTES), None
 
@@ -139,16 +229,19 @@ def _open(path: Path, compression: str | None):
     return gzip.open(path, "rb") if compression == "gzip" else open(path, "rb")
 
 
-def _xml_attributes(path: Path, compression: str | None) -> list[str]:
+def _xml_attributes(path: Path, compression: str | None, limits: ReadLimits) -> list[str]:
     """Attributes of the first ``<vehicle>`` record; SUMO writes the same set for every vehicle.
 
     Raises:
-        TrajectoryError: not well-formed XML, a root other than ``<fcd-export>``, or no vehicle.
+        TrajectoryError: not well-formed XML or damaged gzip, a root other than ``<fcd-export>``,
+            or no vehicle; ``LimitExceeded`` past ``limits``.
     """
     root = None
     with _open(path, compression) as f:
+        counted = CountingReader(f, path.name, limits)
         try:
-            for event, elem in ET.iterparse(f, events=("start", "end")):
+            for event, elem in ET.iterparse(counted, events=("start", "end")):
+                counted.mark()
                 if root is None:
                     root = elem.tag
                     if root != "fcd-export":
@@ -157,8 +250,8 @@ def _xml_attributes(path: Path, compression: str | None) -> list[str]:
                     return list(elem.attrib)
                 elif event == "end" and elem.tag == "timestep":
                     elem.clear()  # long empty warm-ups: keep memory flat while looking
-        except ET.ParseError as exc:
-            raise _fail(path, f"not well-formed XML ({exc})") from exc
+        except DECODE_ERRORS as exc:
+            raise _fail(path, decode_problem(exc)) from exc
     raise _fail(path, "the file has no vehicle records (no data rows)")
 
 
@@ -186,12 +279,13 @@ def _renames(path: Path, names: list[str], sumo: bool) -> tuple[dict[str, str], 
     return renames, tuple(ignored)
 
 
-def detect(path: Path, fmt: str | None = None) -> SourceSpec:
+def detect(path: Path, fmt: str | None = None, limits: ReadLimits | None = None) -> SourceSpec:
     """Work out how to read ``path``.
 
     Args:
         path: the trajectory file.
         fmt: force one of ``FORMATS`` (or ``FORMAT_ALIASES``) instead of sniffing the dialect.
+        limits: what the readers may take (kept in the spec); the defaults when None.
 
     Returns:
         The source spec, with the column mapping.
@@ -200,6 +294,7 @@ def detect(path: Path, fmt: str | None = None) -> SourceSpec:
         TrajectoryError: the file is empty, unreadable or of no format we read.
     """
     path = Path(path)
+    limits = limits or ReadLimits()
     fmt = FORMAT_ALIASES.get(fmt, fmt) if fmt is not None else None
     if fmt is not None and fmt not in FORMATS:
         raise _fail(path, f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
@@ -227,13 +322,13 @@ def detect(path: Path, fmt: str | None = None) -> SourceSpec:
             raise _fail(path, f"not a readable Parquet file ({exc})") from exc
         sumo = fmt == FCD_PARQUET or (fmt is None and ("vehicle_id" in names or "timestep_time" in names))
         renames, ignored = _renames(path, names, sumo)
-        return SourceSpec(path, FCD_PARQUET if sumo else PARQUET, None, ",", renames, ignored)
+        return SourceSpec(path, FCD_PARQUET if sumo else PARQUET, None, ",", renames, ignored, limits)
     if container == "xml":
-        attrs = _xml_attributes(path, compression)
+        attrs = _xml_attributes(path, compression, limits)
         names = ["timestep_time", *(f"vehicle_{a}" for a in attrs)]
         renames, ignored = _renames(path, names, True)
-        return SourceSpec(path, FCD_XML, compression, ",", renames, ignored)
+        return SourceSpec(path, FCD_XML, compression, ",", renames, ignored, limits)
     names, delimiter = _csv_header(path, head)
     sumo = fmt == FCD_CSV or (fmt is None and ("timestep_time" in names or "vehicle_id" in names))
     renames, ignored = _renames(path, names, sumo)
-    return SourceSpec(path, FCD_CSV if sumo else CSV, compression, delimiter, renames, ignored)
+    return SourceSpec(path, FCD_CSV if sumo else CSV, compression, delimiter, renames, ignored, limits)

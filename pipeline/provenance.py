@@ -124,7 +124,7 @@ def resolve(declared: dict[str, Any], record: dict[str, Any] | None, filename: s
 def read_record(path, filename: str) -> dict[str, Any] | None:
     """The provenance record of an uploaded file; a broken record is an :class:`InvalidInput`."""
     try:
-        return provenance.read(path)
+        return provenance.read(path, filename or None)
     except provenance.ProvenanceError as exc:
         raise InvalidInput(str(exc), [Problem(str(exc), file=filename, column=provenance.KEY)]) from None
 

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import os
 import uuid
-import xml.etree.ElementTree as ET
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +33,16 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from wavebench.core import trajectory as contract
-from wavebench.pipeline.formats import SUMO_LANE, SUMO_LEADER_SPEED, SourceSpec, detect
+from wavebench.pipeline.formats import (
+    DECODE_ERRORS,
+    SUMO_LANE,
+    SUMO_LEADER_SPEED,
+    LimitExceeded,
+    ReadLimits,
+    SourceSpec,
+    decode_problem,
+    detect,
+)
 from wavebench.pipeline.neighbours import (
     DEFAULT_VEHICLE_LENGTH_M,
     derive_neighbours,
@@ -155,16 +163,18 @@ class Conversion:
         source_id: written into every row's ``source_id`` (replacing the file's), if given.
         run_id: written into every row's ``run_id`` (replacing the file's), if given.
         vehicle_length: [m] length of every vehicle, for gaps derived from positions.
+        limits: line and size limits (``ReadLimits.of(settings)``); the defaults when None.
 
     Raises:
         TrajectoryError: the file is unreadable or misses a required column.
     """
 
     def __init__(self, src: Path, fmt: str | None = None, *, source_id: str | None = None,
-                 run_id: str | None = None, vehicle_length: float = DEFAULT_VEHICLE_LENGTH_M) -> None:
+                 run_id: str | None = None, vehicle_length: float = DEFAULT_VEHICLE_LENGTH_M,
+                 limits: ReadLimits | None = None) -> None:
         if not vehicle_length > 0:
             raise ValueError(f"vehicle_length must be > 0 m, got {vehicle_length}")
-        self.spec: SourceSpec = detect(Path(src), fmt)
+        self.spec: SourceSpec = detect(Path(src), fmt, limits)
         self.source_id, self.run_id, self.vehicle_length = source_id, run_id, vehicle_length
         self.validator = Validator(self.spec.path.name, self.spec.source_names, sumo=self.spec.is_sumo)
         self.present = set(self.spec.renames.values())
@@ -199,16 +209,19 @@ class Conversion:
         bad_rows = RowProblems(self.spec.path.name)
         raw_chunks = iter_raw(self.spec, bad_rows)
         pending: Columns | None = None  # rows of the last time stamp seen, when whole_steps
+        unreadable = False  # reading stopped on an error: whole-file checks would mislead
         while not v.full:
             try:
                 raw = next(raw_chunks)
             except StopIteration:
                 break
-            except ET.ParseError as exc:
-                v.add(f"not well-formed XML ({exc})")
+            except LimitExceeded as exc:
+                v.extend(exc.problems)
+                unreadable = True
                 break
-            except (pa.ArrowInvalid, OSError, EOFError) as exc:
-                v.add(f"the file cannot be read: {exc}")
+            except DECODE_ERRORS as exc:  # the file's bytes, not our side: a problem to report
+                v.add(decode_problem(exc))
+                unreadable = True
                 break
             finally:
                 v.extend(bad_rows.problems)
@@ -241,7 +254,7 @@ class Conversion:
             if cut:
                 yield self._batch(_slice(cols, 0, cut))
             pending = _slice(cols, cut)
-        if not v.full:
+        if not v.full and not unreadable:
             self.step = v.finish()
         if v.problems:
             raise v.error()
@@ -366,8 +379,8 @@ class Conversion:
 
 
 def iter_trajectory(src: Path, fmt: str | None = None, *, source_id: str | None = None,
-                    run_id: str | None = None,
-                    vehicle_length: float = DEFAULT_VEHICLE_LENGTH_M) -> Iterator[pa.RecordBatch]:
+                    run_id: str | None = None, vehicle_length: float = DEFAULT_VEHICLE_LENGTH_M,
+                    limits: ReadLimits | None = None) -> Iterator[pa.RecordBatch]:
     """Stream a trajectory file as record batches in ``contract.SCHEMA``.
 
     Args:
@@ -376,18 +389,19 @@ def iter_trajectory(src: Path, fmt: str | None = None, *, source_id: str | None 
         source_id: set every row's ``source_id``.
         run_id: set every row's ``run_id``.
         vehicle_length: [m] used for gaps derived from positions.
+        limits: line and size limits; the defaults when None.
 
     Raises:
         TrajectoryError: with every problem (file, row, column), possibly after some batches
             were yielded; use ``convert_to_parquet`` for all-or-nothing.
     """
     yield from Conversion(src, fmt, source_id=source_id, run_id=run_id,
-                          vehicle_length=vehicle_length).batches()
+                          vehicle_length=vehicle_length, limits=limits).batches()
 
 
 def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, run_id: str | None = None,
-                       fmt: str | None = None,
-                       vehicle_length: float = DEFAULT_VEHICLE_LENGTH_M) -> ConversionReport:
+                       fmt: str | None = None, vehicle_length: float = DEFAULT_VEHICLE_LENGTH_M,
+                       limits: ReadLimits | None = None) -> ConversionReport:
     """Validate ``src`` and write it as Parquet in ``contract.SCHEMA``; nothing is written on failure.
 
     The output goes to a temporary file next to ``dst`` and is renamed onto ``dst`` only when the
@@ -400,6 +414,7 @@ def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, ru
         run_id: set every row's ``run_id``.
         fmt: force one of ``wavebench.pipeline.formats.FORMATS``; detected when None.
         vehicle_length: [m] used for gaps derived from positions.
+        limits: line and size limits (``ReadLimits.of(settings)``); the defaults when None.
 
     Returns:
         What was read and written.
@@ -408,7 +423,8 @@ def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, ru
         TrajectoryError: with every problem found (up to ``validate.MAX_PROBLEMS``).
     """
     dst = Path(dst)
-    conversion = Conversion(src, fmt, source_id=source_id, run_id=run_id, vehicle_length=vehicle_length)
+    conversion = Conversion(src, fmt, source_id=source_id, run_id=run_id, vehicle_length=vehicle_length,
+                            limits=limits)
     tmp = dst.with_name(f".{dst.name}.{uuid.uuid4().hex[:12]}.tmp")
     writer: pq.ParquetWriter | None = None
     try:

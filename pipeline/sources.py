@@ -5,6 +5,10 @@ Every reader streams: CSV through pyarrow's incremental reader, Parquet by recor
 the file. CSV numbers are parsed as float64 directly; a block in which one does not parse is
 read again as text, and XML values always stay text, so that validation can name the exact row
 and column of a value that is not a number (``wavebench.pipeline.validate``).
+
+Two limits (``formats.ReadLimits``, from the settings, carried by the ``SourceSpec``) keep a hostile file from taking unbounded
+memory or time: the longest line (CSV) or stretch without a complete element (XML), and the most
+bytes the file may decompress to. Breaking one raises ``formats.LimitExceeded``, a rejection.
 """
 
 from __future__ import annotations
@@ -21,7 +25,16 @@ import pyarrow.parquet as pq
 
 from wavebench.core import trajectory as contract
 from wavebench.core.errors import Problem
-from wavebench.pipeline.formats import FCD_XML, PARQUET, SUMO_FORMATS, SourceSpec
+from wavebench.pipeline.formats import (
+    FCD_XML,
+    PARQUET,
+    SUMO_FORMATS,
+    CountingReader,
+    LimitExceeded,
+    ReadLimits,
+    SourceSpec,
+    too_large,
+)
 
 #: Contract columns holding numbers; CSV parses them straight to float64 (lanes too, so that a
 #: lane of 1.5 is reported as such by validation rather than as a parse failure).
@@ -29,6 +42,26 @@ _NUMERIC = frozenset(c.name for c in contract.COLUMNS if not pa.types.is_string(
 #: Rows per chunk for Parquet and XML; CSV chunks are sized in bytes (about as many rows).
 CHUNK_ROWS = 131_072
 CSV_BLOCK_BYTES = 8 << 20  # [bytes] read per CSV block (~190 000 rows of 6 columns); memory follows it
+
+
+def _too_long(file: str, line: int, limits: ReadLimits) -> LimitExceeded:
+    return LimitExceeded(file, f"line {line} is longer than max_line_bytes = {limits.max_line_bytes} bytes")
+
+
+def _long_line(block: bytes, start: int, end: int, cap: int) -> int:
+    """Offset of the first line in ``block[start:end]`` longer than ``cap`` bytes, or -1.
+
+    ``block[end]`` is a newline (or ``end`` the block's end). Each ``rfind`` jumps to the last
+    newline within ``cap`` bytes, so two steps advance at least ``cap`` bytes: linear, with
+    about ``2 * len(block) / cap`` calls.
+    """
+    p = start
+    while end - p > cap:
+        q = block.rfind(b"\n", p, p + cap + 1)
+        if q < 0:
+            return p
+        p = q + 1
+    return -1
 
 
 @dataclass
@@ -86,25 +119,52 @@ def _lines(spec: SourceSpec) -> Iterator[bytes]:
 
     Blocks are cut at the last newline of each read so memory stays at about one block; pyarrow's
     own streaming reader reads ahead as fast as the disk allows, which on a slow consumer means
-    the whole file in memory.
+    the whole file in memory. A line running over several reads is collected as a list of
+    pieces (linear, not re-joined per read) and is bounded by ``limits.max_line_bytes``.
+
+    Raises:
+        LimitExceeded: a line longer than ``limits.max_line_bytes``, or more than
+            ``limits.max_decompressed_bytes`` in all.
     """
+    limits = spec.limits
+    file, cap = spec.path.name, limits.max_line_bytes
     raw = pa.OSFile(str(spec.path), "rb")
     stream = pa.CompressedInputStream(raw, "gzip") if spec.compression == "gzip" else raw
-    carry = b""
+    pieces: list[bytes] = []  # the start of the current line, over earlier reads (no newline)
+    pending = 0  # [bytes] in pieces
+    line = 1  # number of the line pieces start (or the next block starts) with
+    total = 0
     with stream:
         while True:
             block = stream.read(CSV_BLOCK_BYTES)
-            data = carry + block if carry else block
+            total += len(block)
+            if total > limits.max_decompressed_bytes:
+                raise too_large(file, limits)
             if not block:
-                if data:
-                    yield data
+                if pieces:
+                    yield b"".join(pieces)
                 return
-            cut = data.rfind(b"\n")
-            if cut < 0:
-                carry = data
+            first = block.find(b"\n")
+            if first < 0:
+                pending += len(block)
+                if pending > cap:
+                    raise _too_long(file, line, limits)
+                pieces.append(block)
                 continue
-            carry = data[cut + 1:]
-            yield data[: cut + 1]
+            if pending + first > cap:
+                raise _too_long(file, line, limits)
+            cut = block.rfind(b"\n")
+            bad = _long_line(block, first + 1, cut, cap)
+            if bad >= 0:
+                raise _too_long(file, line + block.count(b"\n", 0, bad), limits)
+            newlines = block.count(b"\n")
+            tail = len(block) - cut - 1
+            if tail > cap:
+                raise _too_long(file, line + newlines, limits)
+            data = b"".join([*pieces, block[: cut + 1]]) if pieces else block[: cut + 1]
+            line += newlines
+            pieces, pending = ([block[cut + 1:]], tail) if tail else ([], 0)
+            yield data
 
 
 def _parse(block: bytes, names: list[str], spec: SourceSpec, bad_rows: RowProblems, threads: bool,
@@ -190,7 +250,9 @@ def _xml_chunks(spec: SourceSpec) -> Iterator[RawChunk]:
         return RawChunk(table, np.arange(next_row - n, next_row, dtype=np.int64))
 
     with opener(spec.path, "rb") as f:
-        for event, elem in ET.iterparse(f, events=("start", "end")):
+        counted = CountingReader(f, spec.path.name, spec.limits)
+        for event, elem in ET.iterparse(counted, events=("start", "end")):
+            counted.mark()
             if root is None:
                 root = elem
             elif event == "start":
@@ -218,8 +280,10 @@ def iter_raw(spec: SourceSpec, bad_rows: RowProblems) -> Iterator[RawChunk]:
         bad_rows: receives CSV rows with the wrong number of fields (they are skipped).
 
     Raises:
+        LimitExceeded: the file breaks one of ``spec.limits``.
         xml.etree.ElementTree.ParseError: malformed XML (the caller turns it into a problem).
         pyarrow.ArrowInvalid: a CSV the parser cannot read at all.
+        zlib.error, EOFError, OSError: damaged compression (``formats.DECODE_ERRORS``).
     """
     if spec.fmt == FCD_XML:
         yield from _xml_chunks(spec)

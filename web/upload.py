@@ -7,10 +7,16 @@ in memory, and it is written to disk once: its chunks go straight into the uploa
 refuses the one that passes the limit (:func:`wavebench.pipeline.spool.check_size`), so a lying or
 absent Content-Length does not help; a request whose announced length is already too large is
 refused before a byte is read.
+
+The file name is the client's and only ever a label: one longer than ``max_filename_chars`` or
+with a control character or a path separator is refused (400). A body without a name is named
+``trajectory`` plus the extension its first bytes show (Parquet, gzip CSV/XML, XML, CSV).
 """
 
 from __future__ import annotations
 
+import unicodedata
+import zlib
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 
@@ -19,13 +25,15 @@ from fastapi.concurrency import run_in_threadpool
 from starlette.datastructures import Headers, UploadFile
 from starlette.formparsers import MultiPartException, MultiPartParser
 
-from wavebench.core.errors import InvalidInput
+from wavebench.core.errors import InvalidInput, Problem
 from wavebench.pipeline.service import Pipeline
 from wavebench.pipeline.spool import Spool, check_size
 
 #: Bytes a multipart body may carry on top of the file: boundaries, part headers and the
 #: metadata fields.
 MULTIPART_OVERHEAD = 256 * 1024
+#: Bytes looked at to tell a nameless upload's format.
+_SNIFF_BYTES = 4096
 
 
 @dataclass
@@ -73,6 +81,40 @@ class _SpoolingParser(MultiPartParser):
                                    headers=part.file.headers)
 
 
+def check_filename(name: str, max_chars: int) -> str:
+    """``name`` if it may label an upload.
+
+    Raises:
+        InvalidInput: longer than ``max_chars``, or holding a path separator or a control
+            character (the problem names the first one).
+    """
+    problem = None
+    if len(name) > max_chars:
+        problem = f"the file name is {len(name)} characters long, more than max_filename_chars = {max_chars}"
+    else:
+        bad = next((c for c in name if c in "/\\" or unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp")), None)
+        if bad is not None:
+            what = "a path separator" if bad in "/\\" else "a control character"
+            problem = f"the file name holds {what} ({bad!r}, U+{ord(bad):04X}) at position {name.index(bad) + 1}"
+    if problem is not None:
+        raise InvalidInput(f"invalid file name: {problem}", [Problem(problem, column="filename")])
+    return name
+
+
+def sniffed_name(head: bytes) -> str:
+    """A name for a nameless upload from its first bytes: ``trajectory`` plus the format's extension."""
+    if head[:4] == b"PAR1":
+        return "trajectory.parquet"
+    gzipped = head[:2] == b"\x1f\x8b"
+    if gzipped:
+        try:
+            head = zlib.decompressobj(16 + zlib.MAX_WBITS).decompress(head, _SNIFF_BYTES)
+        except zlib.error:
+            head = b""  # damaged: the readers say so, with the file's name
+    xml = head.lstrip(b"\xef\xbb\xbf \t\r\n")[:1] == b"<"
+    return "trajectory" + (".xml" if xml else ".csv") + (".gz" if gzipped else "")
+
+
 async def _limited(stream: AsyncIterator[bytes], limit: int, slack: int) -> AsyncIterator[bytes]:
     seen = 0
     async for chunk in stream:
@@ -102,10 +144,15 @@ async def receive(request: Request, pipeline: Pipeline, max_bytes: int) -> Uploa
     Raises:
         PayloadTooLarge: the file exceeds ``max_bytes`` (a multipart body: or the whole body
             exceeds it plus :data:`MULTIPART_OVERHEAD`); the spool is deleted.
-        InvalidInput: an empty raw body, a malformed multipart body, or one without a file part.
+        InvalidInput: an empty raw body, a malformed multipart body, or one without a file part;
+            a file name that ``check_filename`` refuses (a raw body's before it is read).
     """
     multipart = request.headers.get("content-type", "").startswith("multipart/form-data")
     slack = MULTIPART_OVERHEAD if multipart else 0
+    max_chars = pipeline.settings.max_filename_chars
+    if not multipart:
+        for name in request.query_params.getlist("filename"):
+            check_filename(name, max_chars)
     _check_announced(request, max_bytes, slack)
     spool = await run_in_threadpool(pipeline.spool, max_bytes)
     try:
@@ -113,6 +160,11 @@ async def receive(request: Request, pipeline: Pipeline, max_bytes: int) -> Uploa
             filename, fields = await _receive_multipart(request, spool, slack)
         else:
             filename, fields = await _receive_raw(request, spool)
+        for name in (filename, *fields.get("filename", [])):
+            check_filename(name, max_chars)
+        if not filename and not any(fields.get("filename", [])):
+            filename = sniffed_name(spool.read(_SNIFF_BYTES))
+            spool.seek(0)
     except BaseException:
         spool.close()
         raise
