@@ -114,19 +114,22 @@ Resources:
                 Resource: {"Fn::Sub": "arn:${AWS::Partition}:s3:::${BucketName}/raw/*"}
               - Sid: WriteResultsAndState
                 Effect: Allow
-                Action: [s3:GetObject, s3:PutObject]
+                # DeleteObject: a run deleted while it was processed has the handler remove what it wrote
+                Action: [s3:GetObject, s3:PutObject, s3:DeleteObject]
                 Resource:
                   - {"Fn::Sub": "arn:${AWS::Partition}:s3:::${BucketName}/results/*"}
                   - {"Fn::Sub": "arn:${AWS::Partition}:s3:::${BucketName}/status/*"}
                   - {"Fn::Sub": "arn:${AWS::Partition}:s3:::${BucketName}/baselines/*"}
                   # re-processing jobs: the handler records each run's outcome under its job
                   - {"Fn::Sub": "arn:${AWS::Partition}:s3:::${BucketName}/jobs/*"}
+                  # tombstones of deleted runs (deleted/run=<id>.json), checked before each write
+                  - {"Fn::Sub": "arn:${AWS::Partition}:s3:::${BucketName}/deleted/*"}
               - Sid: ListRunPrefixes
                 Effect: Allow
                 Action: s3:ListBucket
                 Resource: {"Fn::Sub": "arn:${AWS::Partition}:s3:::${BucketName}"}
                 Condition:
-                  StringLike: {"s3:prefix": ["raw/*", "results/*", "status/*", "baselines/*", "jobs/*"]}
+                  StringLike: {"s3:prefix": ["raw/*", "results/*", "status/*", "baselines/*", "jobs/*", "deleted/*"]}
               - Sid: ConsumeRunsQueue
                 Effect: Allow
                 # SendMessage: the pipeline queues its own low-priority jobs (re-simulation,

@@ -1,8 +1,9 @@
 """The catalog: runs, their status, reasons, summaries, versions and KPI rows, for fast reads.
 
 A SQLite file in the data directory, shared by the web app and workers on one machine. It is a
-cache: the store's status, metadata and result objects are the truth, and :meth:`Catalog.clear`
-followed by :func:`wavebench.pipeline.runstate.RunStates.rebuild` recreates it.
+cache: the store's status, metadata and result objects are the truth, and
+:func:`wavebench.pipeline.runstate.RunStates.rebuild` recreates it (into :meth:`Catalog.empty_copy`,
+swapped in by :meth:`Catalog.replace_with`).
 """
 
 from __future__ import annotations
@@ -169,9 +170,37 @@ class Catalog:
                 self._con.execute(self._sql[name], {"run_id": run_id})
 
     def clear(self) -> None:
-        """Forget everything (before a rebuild from the store)."""
+        """Forget everything."""
         with self._lock:
             self._con.executescript(self._sql["clear"])
+
+    def empty_copy(self, path: Path) -> Catalog:
+        """A new, empty catalog at ``path`` with this one's versions (to rebuild into)."""
+        return Catalog(path, energy_version=self.energy_version, query_version=self.query_version)
+
+    def replace_with(self, other: Catalog) -> None:
+        """Make this catalog's rows exactly ``other``'s, in one transaction.
+
+        Readers (this process's and other processes' connections) see the old rows or the new,
+        never a mix; on any error the old rows stay. The file is not replaced (other processes
+        keep their connections to it, and its write-ahead log stays its own).
+        """
+        with other._lock:
+            other._con.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        with self._lock:
+            self._con.execute("ATTACH DATABASE ? AS fresh", (str(other.path),))
+            try:
+                self._con.execute("BEGIN IMMEDIATE")
+                try:
+                    for statement in self._sql["swap_in"].split(";"):
+                        if statement.strip():
+                            self._con.execute(statement)
+                    self._con.execute("COMMIT")
+                except BaseException:
+                    self._con.execute("ROLLBACK")
+                    raise
+            finally:
+                self._con.execute("DETACH DATABASE fresh")
 
     def close(self) -> None:
         with self._lock:

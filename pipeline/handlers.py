@@ -17,6 +17,7 @@ versions (or rejected) is left alone, so a redelivered event changes nothing.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import tempfile
@@ -30,6 +31,7 @@ from wavebench.core.errors import InvalidInput, NotFound, Problem, TrajectoryErr
 from wavebench.core.scenarios import UnknownScenario, get_scenario
 from wavebench.pipeline import events, jobs, jobstate, keys, reproduce
 from wavebench.pipeline.deps import Deps
+from wavebench.pipeline.formats import DECODE_ERRORS, ReadLimits, decode_problem
 from wavebench.pipeline.kpi_columns import rows_to_table, run_kpis_row
 from wavebench.pipeline.provenance import FROM_RECORD, read_record, resolve, scenario_fit
 from wavebench.pipeline.records import RunMetadata
@@ -118,8 +120,10 @@ def _reprocess_in_job(job: jobs.Job, deps: Deps, receive_count: int) -> str:
         raise
     doc = deps.states.current(job.run_id)
     after = _versions(doc)
-    if answer == "waiting":  # its raw objects are gone: the run was deleted meanwhile
+    if answer in ("waiting", "deleted"):  # its raw objects are gone: the run was deleted meanwhile
         status, reasons = "failed", [Problem("the run's raw objects are missing (deleted?)").to_dict()]
+    elif answer == "failed":  # a raw object is gone; the run's status says which
+        status, reasons = "failed", list((doc or {}).get("reasons") or [])
     elif answer == "rejected" or (after or {}).get("status") == "rejected":
         status, reasons = "rejected", list(doc.get("reasons") or [])
     else:  # done, or "current": already brought to the current versions by someone else
@@ -183,7 +187,7 @@ def process_run(scenario_id: str, run_id: str, deps: Deps, *, force: bool = Fals
     trajectory = next((o for name, o in sorted(raw.items()) if keys.is_trajectory_name(name)), None)
     metadata_obj = raw.get(keys.METADATA_NAME)
     if metadata_obj is None or trajectory is None:
-        return "waiting"
+        return "waiting" if trigger is not None else _raw_missing(deps, layout, metadata_obj, trajectory)
     if trigger is not None and not force and _other_is_later(trigger, metadata_obj, trajectory):
         return "waiting"
     doc = deps.states.current(run_id)
@@ -210,11 +214,42 @@ def process_run(scenario_id: str, run_id: str, deps: Deps, *, force: bool = Fals
     try:
         return _compute_and_store(deps, layout, doc, metadata, metadata_raw, trajectory.key)
     except TrajectoryError as exc:
-        deps.states.reject(doc, metadata_raw, exc.problems or [Problem(exc.message, file=metadata.filename)])
+        # The file was read under a fixed name (see _compute_and_store): name it as the submitter did.
+        local = keys.TRAJECTORY_STEM + keys.trajectory_suffix(trajectory.key)
+        problems = [dataclasses.replace(p, file=metadata.filename) if p.file == local else p for p in exc.problems]
+        deps.states.reject(doc, metadata_raw, problems or [Problem(exc.message, file=metadata.filename)])
         return "rejected"
     except Exception as exc:
+        if deps.states.deleted(run_id):  # deleted meanwhile, its raw objects with it: nothing to retry
+            return "deleted"
         deps.states.fail(doc, metadata_raw, f"{type(exc).__name__}: {exc}")
         raise
+
+
+def _raw_missing(deps: Deps, layout: keys.RunKeys, metadata_obj, trajectory) -> str:
+    """A job's run with a raw object missing: ``"deleted"`` (the run was), ``"waiting"`` (it has no
+    status: an upload never completed), else ``"failed"``, recorded with the missing objects' keys.
+
+    Raw objects never change, so one that is gone cannot be recomputed: the run fails (an error
+    on our side, not the submitter's input) until it is submitted again or deleted.
+    """
+    if deps.states.deleted(layout.run_id):
+        return "deleted"
+    doc = deps.states.current(layout.run_id)
+    if doc is None:
+        return "waiting"
+    record = deps.states.catalog.get(layout.run_id)
+    metadata_raw = record.metadata.model_dump(mode="json") if record else {"scenario_id": layout.scenario_id}
+    filename = record.metadata.filename if record else None
+    if metadata_obj is not None:
+        metadata_raw, metadata, _ = _read_metadata(deps, layout, layout.scenario_id)
+        filename = metadata.filename if metadata is not None else filename
+    missing = [] if metadata_obj is not None else [layout.metadata]
+    if trajectory is None:
+        missing.append(layout.trajectory(filename) if filename else f"{layout.raw_prefix}{keys.TRAJECTORY_STEM}.*")
+    deps.states.fail(doc, metadata_raw, f"the run's raw objects are missing: {' and '.join(missing)} not in the "
+                                        "store; it cannot be recomputed (submit it again, or delete it)")
+    return "failed"
 
 
 def _other_is_later(trigger: str, metadata_obj, trajectory) -> bool:
@@ -249,15 +284,15 @@ def _read_metadata(deps: Deps, layout: keys.RunKeys, scenario_id: str):
 def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, metadata_raw: dict,
                        trajectory_key: str) -> str:
     with tempfile.TemporaryDirectory(prefix="wavebench-run-") as tmp:
-        # Keep the upload's name so the readers see the same file name (and extension) the
-        # submitter used; problems then name the file they know.
-        src = Path(tmp, metadata.filename)
-        if keys.trajectory_suffix(metadata.filename) != keys.trajectory_suffix(trajectory_key):
-            src = Path(tmp, keys.TRAJECTORY_STEM + keys.trajectory_suffix(trajectory_key))
+        # A fixed name with the key's validated extension: the client's file name never becomes
+        # a path (it may hold separators, control characters or be too long for the disk).
+        # Problems found under it are renamed to the submitter's name (process_run).
+        src = Path(tmp, keys.TRAJECTORY_STEM + keys.trajectory_suffix(trajectory_key))
         deps.store.download(trajectory_key, src)
         _check_provenance(src, metadata)
-        parquet = Path(tmp, "trajectory.parquet")
-        report = deps.convert(src, parquet, source_id=layout.run_id, run_id=layout.run_id, fmt=metadata.format)
+        parquet = Path(tmp, "converted.parquet")
+        report = deps.convert(src, parquet, source_id=layout.run_id, run_id=layout.run_id, fmt=metadata.format,
+                              limits=ReadLimits.of(deps.settings))
         scenario = get_scenario(layout.scenario_id)
         con = duckdb.connect()
         try:
@@ -273,6 +308,8 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
         rows = kpi_rows(layout.run_id, metadata, result.summary, ev, qv)
         tables = dict(result.tables)
         tables[keys.RUN_KPIS] = rows_to_table(rows)
+        if deps.states.deleted(layout.run_id):  # deleted while we computed: write nothing
+            return "deleted"
         # Tables first, summary last, status after: readers only look once the status says done.
         deps.store.put_file(layout.result(keys.TRAJECTORIES, ev, qv), per_sample)
         for name, table in tables.items():
@@ -288,6 +325,9 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
         # The first baseline submission of a scenario becomes its baseline; later ones need
         # an explicit set_baseline so a re-submission never silently moves the reference.
         deps.states.mark_baseline(layout.scenario_id, layout.run_id)
+    if deps.states.deleted(layout.run_id):  # deleted while we wrote: remove what we wrote
+        deps.states.purge(layout)
+        return "deleted"
     return "done"
 
 
@@ -302,6 +342,9 @@ def _check_provenance(src: Path, metadata: RunMetadata) -> None:
         record = read_record(src, metadata.filename)
     except InvalidInput as exc:
         raise TrajectoryError(exc.message, exc.problems) from None
+    except DECODE_ERRORS as exc:  # e.g. a damaged gzip stream: the submitter's file, a rejection
+        message = decode_problem(exc)
+        raise TrajectoryError(f"{metadata.filename}: {message}", [Problem(message, file=metadata.filename)]) from None
     if metadata.provenance is not None and record != metadata.provenance:
         raise TrajectoryError(f"{metadata.filename}: the file's provenance record differs from the one read when "
                               "it was submitted", [Problem("provenance changed after submission",

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 from wavebench.core.errors import InvalidInput, NotFound, Problem
 from wavebench.core.scenarios import get_scenario
+from wavebench.pipeline import keys
 from wavebench.pipeline.deps import Deps
 from wavebench.pipeline.factories import build_parts
 from wavebench.pipeline.handlers import process_run
@@ -170,7 +171,11 @@ def select_targets(deps: Deps, *, run_id: str | None = None, scenario_id: str | 
     targets = []
     for record in reversed(catalog.list(scenario_id=scenario_id)):
         doc = deps.states.current(record.run_id)
-        if doc is not None and needs_reprocessing(doc, deps):
+        if doc is None:  # listed, but its status object is gone or junk: recompute it from its raw objects
+            doc = {"run_id": record.run_id, "scenario_id": record.metadata.scenario_id, "status": record.status,
+                   "energy_version": record.energy_version, "query_version": record.query_version}
+            targets.append(_target(doc, "missing", f"no readable status object ({keys.status_key(record.run_id)})"))
+        elif needs_reprocessing(doc, deps):
             targets.append(_target(doc, *_why(doc, deps)))
     return targets
 
@@ -196,7 +201,9 @@ def reprocess_target(deps: Deps, target: Target) -> Outcome:
         outcome = "rejected"
     elif detail in ("done", "current"):
         outcome = "done"
-    else:  # "waiting": the run's raw objects are gone (deleted meanwhile)
+    elif detail == "failed":  # a raw object is gone: the run's status names it
+        outcome = "failed"
+    else:  # "waiting", "deleted": the run's raw objects are gone (deleted meanwhile)
         outcome, reasons = "failed", [Problem(f"the run's raw objects are missing ({detail})").to_dict()]
     return Outcome(target, outcome, detail, after, reasons, time.perf_counter() - started)
 

@@ -27,6 +27,7 @@ from wavebench.pipeline.factories import build_parts
 from wavebench.pipeline.provenance import read_record, resolve
 from wavebench.pipeline.records import RunMetadata, RunRecord, new_run_id
 from wavebench.pipeline.reprocess import Target, reprocess_runs, select_targets, selection
+from wavebench.pipeline.runstate import SETTLED
 from wavebench.pipeline.settings import PipelineSettings
 from wavebench.pipeline.spool import Spool
 from wavebench.pipeline.worker import Worker
@@ -107,7 +108,7 @@ class Pipeline:
             record = self.deps.states.write_queued(run_id, metadata)
             self.store.put_file(traj_key, spool.path)
         except BaseException:
-            self._purge(layout, run_id)
+            self.deps.states.purge(layout)
             raise
         return record
 
@@ -230,9 +231,25 @@ class Pipeline:
         return self.deps.states.set_baseline(self.get_run(run_id))
 
     def delete_run(self, run_id: str) -> None:
-        """Delete a run's raw objects, results, status and catalog rows; raises NotFound."""
-        record = self.get_run(run_id)
-        self._purge(keys.RunKeys(record.metadata.scenario_id, run_id), run_id)
+        """Delete a run's raw objects, results, status and catalog rows, whatever its status.
+
+        A run being processed is deleted all the same, and stays deleted: the deletion leaves a
+        tombstone that the handler checks before and after it writes (:meth:`RunStates.delete
+        <wavebench.pipeline.runstate.RunStates.delete>`).
+
+        Raises:
+            NotFound: no such run (neither a catalog row nor a status object).
+        """
+        if not keys.is_key_segment(run_id):
+            raise NotFound(f"no run {run_id!r}")
+        self.deps.states.sync_run(run_id)
+        record = self.catalog.get(run_id)
+        doc = self.deps.states.current(run_id)
+        if record is None and doc is None:
+            raise NotFound(f"no run {run_id!r}")
+        scenario_id = record.metadata.scenario_id if record is not None else doc["scenario_id"]
+        status = doc["status"] if doc is not None else record.status
+        self.deps.states.delete(keys.RunKeys(scenario_id, run_id), in_flight=status not in SETTLED)
 
     def reprocess(self, run_id: str | None = None, all: bool = False) -> list[str]:  # noqa: A002
         """Recompute results from stored raw trajectories, in this thread; returns the run ids recomputed.
@@ -382,15 +399,6 @@ class Pipeline:
         self.stop_consumer()
         self.queue.close()
         self.catalog.close()
-
-    def _purge(self, layout: keys.RunKeys, run_id: str) -> None:
-        self.store.delete_prefix(layout.raw_prefix)
-        for table_prefix in self.store.list_prefixes(keys.RESULTS):
-            table = table_prefix[len(keys.RESULTS):].rstrip("/")
-            if keys.is_key_segment(table):
-                self.store.delete_prefix(layout.result_prefix(table))
-        self.store.delete(keys.status_key(run_id))
-        self.deps.states.forget(run_id, layout.scenario_id)
 
 
 def create_pipeline(settings: PipelineSettings | None = None) -> Pipeline:

@@ -73,12 +73,14 @@ def _limited(request: Request, principal: Principal) -> Principal:
     return principal
 
 
-def limited_submitter(request: Request, principal: Submitter) -> Principal:
-    """:data:`Submitter`, within the write rate limits of its token and address (429 beyond)."""
+async def limited_submitter(request: Request, principal: Submitter) -> Principal:
+    """:data:`Submitter`, within the write rate limits of its token and address (429 beyond).
+
+    ``async``: the buckets are memory and a short lock, no thread hand-off is worth it."""
     return _limited(request, principal)
 
 
-def limited_admin(request: Request, principal: Admin) -> Principal:
+async def limited_admin(request: Request, principal: Admin) -> Principal:
     """:data:`Admin`, within the write rate limits of its token and address (429 beyond)."""
     return _limited(request, principal)
 

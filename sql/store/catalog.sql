@@ -120,6 +120,17 @@ DELETE FROM baselines WHERE run_id = :run_id;
 -- name: clear
 DELETE FROM run_kpis; DELETE FROM baselines; DELETE FROM runs;
 
+-- name: swap_in
+-- The rows of a rebuilt catalog attached as `fresh` replace all of these, in one transaction the
+-- caller opens. Statements separated by semicolons, run one by one.
+DELETE FROM run_kpis; DELETE FROM baselines; DELETE FROM runs;
+INSERT INTO runs (run_id, scenario_id, status, metadata, reasons, summary, energy_version, query_version, tables,
+                  attempts, created_at, updated_at, status_etag, reproduction)
+    SELECT run_id, scenario_id, status, metadata, reasons, summary, energy_version, query_version, tables,
+           attempts, created_at, updated_at, status_etag, reproduction FROM fresh.runs;
+INSERT INTO run_kpis (run_id, distribution_id, row) SELECT run_id, distribution_id, row FROM fresh.run_kpis;
+INSERT INTO baselines (scenario_id, run_id) SELECT scenario_id, run_id FROM fresh.baselines;
+
 -- name: data_version
 -- Changes whenever another connection (a worker process) commits to the file; this
 -- connection's own writes show in sqlite3's total_changes instead.

@@ -91,11 +91,15 @@ def test_iam_is_least_privilege() -> None:
     text = json.dumps(statements)
     assert '"*"' not in text and "s3:*" not in text and "sqs:*" not in text
     actions = {a for s in statements for a in ([s["Action"]] if isinstance(s["Action"], str) else s["Action"])}
-    assert actions == {"s3:GetObject", "s3:PutObject", "s3:ListBucket", "sqs:ReceiveMessage", "sqs:DeleteMessage",
+    # DeleteObject: the handler removes what it wrote for a run deleted meanwhile (never an upload).
+    assert actions == {"s3:GetObject", "s3:PutObject", "s3:DeleteObject", "s3:ListBucket", "sqs:ReceiveMessage",
+                       "sqs:DeleteMessage",
                        "sqs:GetQueueAttributes", "sqs:ChangeMessageVisibility", "sqs:SendMessage", "logs:CreateLogStream",
                        "logs:PutLogEvents"}
     raw = next(s for s in statements if s["Sid"] == "ReadRawUploads")
     assert raw["Action"] == "s3:GetObject"  # the function never rewrites an upload
+    deleting = [s for s in statements if "s3:DeleteObject" in s["Action"]]
+    assert deleting and all("/raw/" not in json.dumps(s["Resource"]) for s in deleting)
 
 
 @pytest.mark.parametrize(("table", "schema"), [

@@ -75,7 +75,10 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2) from None
         try:
             if rebuild_catalog:
+                # Built into a new file and swapped in once complete: on a failure the old catalog stays.
                 n = pipeline.deps.states.rebuild()
+                for key, why in pipeline.deps.states.skipped.items():
+                    typer.echo(f"skipped {key}: {why}", err=True)
                 typer.echo(f"catalog rebuilt: {n} run(s)", err=True)
             targets = pipeline.reprocess_targets(run_id=run, scenario_id=scenario, all=all_runs)
             versions = {"energy_version": pipeline.deps.energy_version, "query_version": pipeline.deps.query_version}
