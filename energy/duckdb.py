@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable
+from functools import cache
 from typing import Any
 
 import duckdb
@@ -128,6 +129,7 @@ def _boundary(m: EnergyModel, g: Any) -> Any:
     return m.form.max_accel(m.params, _V, g, SQL)
 
 
+@cache  # the registry is fixed for the process: generate the SQL once, not per connection
 def macro_statements() -> tuple[str, ...]:
     """The ``CREATE MACRO`` statements :func:`register` runs, generated from ``wavebench.energy.formula`` and
     the coefficients of the registered models. Each per-sample function has an overload without

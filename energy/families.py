@@ -33,9 +33,10 @@ from typing import Any
 
 import numpy as np
 
+from wavebench.core.errors import InvalidInput
 from wavebench.core.provenance import content_hash
 from wavebench.energy.coefficients import DATA_PACKAGE
-from wavebench.energy.forms import FORMS, get_form, power_factor_matches
+from wavebench.energy.forms import get_form, power_factor_matches
 from wavebench.energy.formula import NUMPY
 from wavebench.energy.units import Fuel, get_fuel
 
@@ -57,7 +58,7 @@ _DIST_KEYS = {"id", "title", "human", "av", "truck"}
 _CHECK_KEYS = {"class", "v", "a", "g", "fuel_rate_gps", "infeasible", "mpg", "note"}
 
 
-class FamilyError(ValueError):
+class FamilyError(InvalidInput, ValueError):
     """A family file that cannot be loaded; the message names the file and the key."""
 
 
@@ -434,9 +435,6 @@ class Registry:
     version: str
     directory: str | None = None
 
-    def family_of_distribution(self, distribution_id: str) -> Family:
-        return self.families[self.distributions[distribution_id].family]
-
 
 def packaged_family_files() -> list[tuple[str, Any]]:
     """``(origin, traversable)`` of the families shipped with the package, in name order."""
@@ -486,6 +484,5 @@ def load_registry(directory: str | Path | None = None) -> Registry:
 #: The registry of this process: the packaged families and those of ``$WAVEBENCH_ENERGY_MODELS``.
 REGISTRY: Registry = load_registry(os.environ.get(ENV_VAR) or None)
 
-#: Every form by id (re-exported for ``wavebench energy list``).
-__all__ = ["ENV_VAR", "FORMS", "REGISTRY", "EnergyModel", "Family", "FamilyError", "Registry",
+__all__ = ["ENV_VAR", "REGISTRY", "EnergyModel", "Family", "FamilyError", "Registry",
            "VehicleDistribution", "load_family", "load_registry"]

@@ -30,8 +30,6 @@ from wavebench.energy.units import mpg_from_gallons
 #: The energy version results are computed with: every loaded family and its content hash.
 ENERGY_VERSION = REGISTRY.version
 
-PAPER = "Lee et al. 2021, DICPS, section 3 (fitted polynomial model), Table 1"
-
 
 class UnknownEnergyModel(KeyError):
     """An energy model id that is not registered; the message lists the known ids."""

@@ -11,6 +11,7 @@ import importlib
 import typer
 
 from wavebench import __version__
+from wavebench.core.errors import WavebenchError
 
 #: Sub-command modules in the order ``--help`` lists them.
 COMMANDS = (
@@ -67,8 +68,13 @@ for _name in COMMANDS:
 
 
 def main() -> None:
-    """Console entry point."""
-    app()
+    """Console entry point: a :class:`~wavebench.core.errors.WavebenchError` no command handled
+    (a bad energy-model family file, say) is one line on stderr and exit status 1, not a traceback."""
+    try:
+        app()
+    except WavebenchError as exc:
+        typer.echo(f"error: {exc.message}", err=True)
+        raise SystemExit(1) from None
 
 
 if __name__ == "__main__":

@@ -44,10 +44,10 @@ class LeaderboardApp(FastAPI):
     fast_reads: FastReads | None = None
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] == "http":
-            send = with_headers(send)  # the security headers, on the fast path's answers too
+        # The fast path's stored answers carry the security headers already (conditional.wire);
+        # everything FastAPI answers gets them on the way out.
         if self.fast_reads is None or not await self.fast_reads.answer(scope, send):
-            await super().__call__(scope, receive, send)
+            await super().__call__(scope, receive, with_headers(send) if scope["type"] == "http" else send)
 
 
 def create_app(settings: WebSettings | None = None, pipeline: Pipeline | None = None) -> LeaderboardApp:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 from fastapi import Request, Response
 
+from wavebench.web import security
 from wavebench.web.cache import Rendered
 
 #: Headers of every cached response: caches must revalidate, and the body varies with encoding.
@@ -74,7 +75,8 @@ def wire(rendered: Rendered, gzipped: bool, not_modified: bool, media_type: str)
     found = rendered.wires.get(choice)
     if found is None:
         response = _response(rendered, gzipped, not_modified, media_type)
-        found = rendered.wires[choice] = Wire(response.status_code, tuple(response.raw_headers),
+        # The security headers are part of the stored answer: the fast path sends it as it is.
+        found = rendered.wires[choice] = Wire(response.status_code, (*response.raw_headers, *security.HEADERS),
                                               bytes(response.body))
     return found
 

@@ -1,4 +1,5 @@
-"""Security headers on every response, the fast path's included.
+"""Security headers on every response: FastAPI's through :func:`with_headers`, the fast path's
+stored in its ready-made answers (``wavebench.web.conditional``).
 
 - ``Content-Security-Policy``: scripts, styles, fonts, images and requests only from this server
   (the vendored Plotly.js and DataTables come from ``/static``); no plugins, no ``<base>``, no

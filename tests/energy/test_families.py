@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from wavebench import options
 from wavebench.energy.families import (
     ENV_VAR,
     REGISTRY,
@@ -63,6 +64,19 @@ def test_a_directory_adds_a_family_and_changes_the_version(tmp_path: Path) -> No
     assert load_registry(tmp_path).version != reg.version
     lab, v2 = reg.models["lab-sedan/sedan"], reg.models["pfm-v2/compact-sedan"]
     assert float(lab.fuel_rate(20.0, 0.0)) == pytest.approx(1.1 * float(v2.fuel_rate(20.0, 0.0)), rel=1e-12)
+
+
+def test_the_command_line_option_sets_the_registry_variable() -> None:
+    # wavebench.options cannot import the registry (it would load it before the option is read).
+    assert options.ENERGY_MODELS_ENV == ENV_VAR
+
+
+def test_a_bad_directory_is_one_line_from_the_command_line(tmp_path: Path) -> None:
+    write(tmp_path, {**custom_family(), "colour": "red"}, "bad.json")
+    done = subprocess.run([sys.executable, "-m", "wavebench.cli", "energy", "list"],
+                          env={**os.environ, ENV_VAR: str(tmp_path)}, capture_output=True, text=True, timeout=120)
+    assert done.returncode != 0 and "Traceback" not in done.stderr
+    assert f"{tmp_path / 'bad.json'}: unknown key(s) 'colour'" in done.stderr
 
 
 def test_the_environment_variable_reaches_every_registry_user(tmp_path: Path) -> None:

@@ -15,8 +15,6 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -25,6 +23,7 @@ from playwright.sync_api import sync_playwright
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+from processes import serve_process  # noqa: E402
 from trajectories import road_wave, write  # noqa: E402
 
 from wavebench.energy.families import ENV_VAR, REGISTRY, load_registry  # noqa: E402
@@ -65,33 +64,9 @@ def _cli(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=600)
 
 
-@contextmanager
-def serving(data: Path, env: dict[str, str], port: int) -> Iterator[str]:
-    log = (data / f"server-{port}.log").open("w")
-    server = subprocess.Popen([sys.executable, "-m", "wavebench.cli", "serve", "--host", "127.0.0.1",
-                               "--port", str(port), "--data", str(data), "--log-level", "warning"],
-                              cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + DEADLINE_S
-        while True:
-            assert server.poll() is None, (data / f"server-{port}.log").read_text()
-            try:
-                if httpx.get(f"{url}/healthz", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert time.monotonic() < deadline, "the server did not answer /healthz"
-            time.sleep(0.1)
-        yield url
-    finally:
-        server.terminate()
-        try:
-            server.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            server.kill()
-            server.wait(timeout=30)
-        log.close()
+def serving(data: Path, env: dict[str, str], port: int):
+    argv = [sys.executable, "-m", "wavebench.cli", "serve", "--data", str(data), "--log-level", "warning"]
+    return serve_process(argv, port=port, cwd=ROOT, env=env, log=data / f"server-{port}.log", deadline_s=DEADLINE_S)
 
 
 def _wait_done(client: httpx.Client, run_ids: list[str]) -> None:

@@ -27,6 +27,7 @@ from playwright.sync_api import sync_playwright
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+from processes import serve_process  # noqa: E402
 from trajectories import road_wave, write  # noqa: E402
 
 from wavebench.pipeline.kpi_columns import BY_NAME  # noqa: E402
@@ -89,33 +90,11 @@ def served(edited_tree, tmp_path_factory, pick_port) -> Iterator[tuple[str, str]
     env = {k: v for k, v in os.environ.items() if not k.startswith(("WAVEBENCH_", "PYTHON"))}
     env["PYTHONPATH"] = str(edited_tree)  # the copy wins over the checkout's editable install
     token = _cli(edited_tree, "token", "create", "--name", "lab-new", "--data", str(data), env=env).stdout.strip()
-    port = pick_port()
-    log = (data / "server.log").open("w")
-    server = subprocess.Popen([sys.executable, "-c", "from wavebench.cli import main; main()", "serve",
-                               "--host", "127.0.0.1", "--port", str(port), "--data", str(data),
-                               "--log-level", "warning"], cwd=edited_tree, env=env, stdout=log,
-                              stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + DEADLINE_S
-        while True:
-            assert server.poll() is None, (data / "server.log").read_text()
-            try:
-                if httpx.get(f"{url}/healthz", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert time.monotonic() < deadline, "the server did not answer /healthz"
-            time.sleep(0.1)
+    argv = [sys.executable, "-c", "from wavebench.cli import main; main()", "serve", "--data", str(data),
+            "--log-level", "warning"]
+    with serve_process(argv, port=pick_port(), cwd=edited_tree, env=env, log=data / "server.log",
+                       deadline_s=DEADLINE_S) as url:
         yield url, token
-    finally:
-        server.terminate()
-        try:
-            server.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            server.kill()
-            server.wait(timeout=30)
-        log.close()
 
 
 @pytest.fixture(scope="module")
