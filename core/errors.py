@@ -83,5 +83,16 @@ class TooManyRequests(WavebenchError):
         self.retry_after_s = retry_after_s
 
 
+class Unavailable(WavebenchError):
+    """Something the service depends on (the object store, the queue, the catalog) cannot be
+    reached or is busy; nothing was changed and the client may retry after ``retry_after_s`` [s]."""
+
+    status, code = 503, "unavailable"
+
+    def __init__(self, message: str, retry_after_s: float = 5.0) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s
+
+
 class Conflict(WavebenchError):
     status, code = 409, "conflict"

@@ -4,21 +4,54 @@ A SQLite file in the data directory, shared by the web app and workers on one ma
 cache: the store's status, metadata and result objects are the truth, and
 :func:`wavebench.pipeline.runstate.RunStates.rebuild` recreates it (into :meth:`Catalog.empty_copy`,
 swapped in by :meth:`Catalog.replace_with`).
+
+Reads never wait on writes. SQLite's write-ahead log lets readers go on while a writer (this
+process's, a worker's, a ``reprocess``) holds the write lock, so every read runs on a connection of
+its own thread, never on the writer's, and never behind the writer's lock: a write waiting up to
+``write_timeout_s`` for another process to let go of the database holds up only itself. A write
+that still finds the database locked raises :class:`wavebench.core.errors.Unavailable` (a 503)
+and changes nothing. The revision (:meth:`Catalog.revision`), which every cached read checks on
+the event loop, comes from one connection that waits at most :data:`REVISION_TIMEOUT_S`; when
+even that cannot read (another process holds the database in exclusive locking mode), the last
+revision read is the answer, so cached pages and JSON keep being served as they were.
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import sqlite3
 import threading
 from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
 
+from wavebench.core.errors import Unavailable
 from wavebench.pipeline.kpi_columns import stored_row
 from wavebench.pipeline.queue import connect_sqlite
 from wavebench.pipeline.records import RunMetadata, RunRecord
 from wavebench.sql import statements
+
+log = logging.getLogger(__name__)
+
+#: [s] how long a write waits for another process's write lock before it gives up (a 503).
+WRITE_TIMEOUT_S = 10.0
+#: [s] how long a read waits on a lock; only an exclusive lock of another process makes it wait.
+READ_TIMEOUT_S = 2.0
+#: [s] how long the revision check (on the event loop) waits before answering the last one read.
+REVISION_TIMEOUT_S = 0.05
+
+
+def _reader(path: Path, timeout_s: float) -> sqlite3.Connection:
+    con = sqlite3.connect(path, timeout=timeout_s, isolation_level=None, check_same_thread=False)
+    con.execute("PRAGMA query_only=1")
+    con.row_factory = sqlite3.Row
+    return con
+
+
+def _busy(exc: sqlite3.OperationalError) -> bool:
+    return "locked" in str(exc) or "busy" in str(exc)
 
 
 class Catalog:
@@ -28,22 +61,72 @@ class Catalog:
         path: the SQLite file.
         energy_version: current energy-model version (results made with another are stale).
         query_version: current KPI query version.
+        write_timeout_s: [s] how long a write waits for another process's lock (then
+            :class:`wavebench.core.errors.Unavailable`).
     """
 
-    def __init__(self, path: Path, *, energy_version: str, query_version: str) -> None:
+    def __init__(self, path: Path, *, energy_version: str, query_version: str,
+                 write_timeout_s: float = WRITE_TIMEOUT_S) -> None:
         self.path = Path(path)
         self.energy_version = energy_version
         self.query_version = query_version
+        self.write_timeout_s = write_timeout_s
         self._sql = statements("store/catalog.sql")
-        self._con = connect_sqlite(self.path)
+        self._con = connect_sqlite(self.path)  # the writer
+        self._con.execute(f"PRAGMA busy_timeout={int(write_timeout_s * 1000)}")
         self._con.executescript(self._sql["schema"])
         if "reproduction" not in {r["name"] for r in self._con.execute(self._sql["columns"])}:
             self._con.execute("ALTER TABLE runs ADD COLUMN reproduction TEXT")  # a catalog from an older version
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the writer's
+        self._local = threading.local()  # each thread's reader
+        self._readers: list[sqlite3.Connection] = []
+        self._readers_lock = threading.Lock()
+        self._revision_con = _reader(self.path, REVISION_TIMEOUT_S)
+        self._revision_lock = threading.Lock()
+        self._last_revision: int | None = None
+
+    def _reader(self) -> sqlite3.Connection:
+        con = getattr(self._local, "con", None)
+        if con is None:
+            con = self._local.con = _reader(self.path, READ_TIMEOUT_S)
+            with self._readers_lock:
+                self._readers.append(con)
+        return con
 
     def _exec(self, name: str, params: dict | None = None):
+        """Run a read statement on this thread's reader."""
+        try:
+            return self._reader().execute(self._sql[name], params or {}).fetchall()
+        except sqlite3.OperationalError as exc:
+            if _busy(exc):
+                raise Unavailable(f"the catalog ({self.path.name}) is locked by another process; retry shortly",
+                                  retry_after_s=READ_TIMEOUT_S) from None
+            raise
+
+    def _write(self, names: tuple[str, ...], params: dict) -> None:
+        """Run write statements in one transaction on the writer."""
         with self._lock:
-            return self._con.execute(self._sql[name], params or {}).fetchall()
+            self._begin()
+            try:
+                for name in names:
+                    self._con.execute(self._sql[name], params)
+                self._con.execute("COMMIT")
+            except BaseException:
+                self._con.execute("ROLLBACK")
+                raise
+
+    def _begin(self) -> None:
+        """``BEGIN IMMEDIATE`` on the writer (its lock held), or Unavailable after ``write_timeout_s``."""
+        try:
+            self._con.execute("BEGIN IMMEDIATE")
+        except sqlite3.OperationalError as exc:
+            if _busy(exc):
+                log.warning("catalog %s stayed locked for %.0f s; the write was refused", self.path,
+                            self.write_timeout_s)
+                raise Unavailable(f"the catalog ({self.path.name}) is locked by another process (waited "
+                                  f"{self.write_timeout_s:g} s); nothing was changed, retry shortly",
+                                  retry_after_s=self.write_timeout_s) from None
+            raise
 
     def upsert(self, doc: dict, metadata: dict, summary: dict | None, kpi_rows: list[dict] | None,
                etag: str | None) -> None:
@@ -61,7 +144,7 @@ class Catalog:
             "reproduction": json.dumps(doc["reproduction"]) if doc.get("reproduction") else None,
         }
         with self._lock:
-            self._con.execute("BEGIN IMMEDIATE")
+            self._begin()
             try:
                 self._con.execute(self._sql["upsert_run"], params)
                 if kpi_rows is not None:
@@ -145,14 +228,21 @@ class Catalog:
         """ETag of the status object each run's row was read from."""
         return {r["run_id"]: r["status_etag"] for r in self._exec("etags")}
 
-    def revision(self) -> tuple[int, int]:
+    def revision(self) -> int:
         """A cheap token that changes whenever the catalog changes (a few microseconds).
 
-        Commits of other connections, such as a worker process, change SQLite's data version;
-        this connection's own writes change its running count of changed rows.
+        SQLite's data version of a connection that never writes: it changes with every commit,
+        this process's writer's and other processes' alike. When the database cannot be read
+        within :data:`REVISION_TIMEOUT_S` (another process holds it exclusively), the last
+        revision read, so that cached renders go on being served.
         """
-        with self._lock:
-            return self._con.execute(self._sql["data_version"]).fetchone()[0], self._con.total_changes
+        with self._revision_lock:
+            try:
+                self._last_revision = self._revision_con.execute(self._sql["data_version"]).fetchone()[0]
+            except sqlite3.OperationalError as exc:
+                if not _busy(exc) or self._last_revision is None:
+                    raise Unavailable(f"the catalog ({self.path.name}) cannot be read: {exc}") from None
+            return self._last_revision
 
     def baseline_of(self, scenario_id: str) -> str | None:
         rows = self._exec("get_baseline", {"scenario_id": scenario_id})
@@ -160,14 +250,14 @@ class Catalog:
 
     def set_baseline(self, scenario_id: str, run_id: str | None) -> None:
         if run_id is None:
-            self._exec("clear_baseline", {"scenario_id": scenario_id})
+            self._write(("clear_baseline",), {"scenario_id": scenario_id})
         else:
-            self._exec("set_baseline", {"scenario_id": scenario_id, "run_id": run_id})
+            self._write(("set_baseline",), {"scenario_id": scenario_id, "run_id": run_id})
 
     def delete(self, run_id: str) -> None:
-        with self._lock:
-            for name in ("delete_kpis", "delete_run_baseline", "delete_run"):
-                self._con.execute(self._sql[name], {"run_id": run_id})
+        """Drop a run's rows (nothing to write, and so no lock to wait for, when it has none)."""
+        if self._exec("get_run", {"run_id": run_id}) or self._exec("has_kpis", {"run_id": run_id}):
+            self._write(("delete_kpis", "delete_run_baseline", "delete_run"), {"run_id": run_id})
 
     def clear(self) -> None:
         """Forget everything."""
@@ -176,7 +266,8 @@ class Catalog:
 
     def empty_copy(self, path: Path) -> Catalog:
         """A new, empty catalog at ``path`` with this one's versions (to rebuild into)."""
-        return Catalog(path, energy_version=self.energy_version, query_version=self.query_version)
+        return Catalog(path, energy_version=self.energy_version, query_version=self.query_version,
+                       write_timeout_s=self.write_timeout_s)
 
     def replace_with(self, other: Catalog) -> None:
         """Make this catalog's rows exactly ``other``'s, in one transaction.
@@ -190,7 +281,7 @@ class Catalog:
         with self._lock:
             self._con.execute("ATTACH DATABASE ? AS fresh", (str(other.path),))
             try:
-                self._con.execute("BEGIN IMMEDIATE")
+                self._begin()
                 try:
                     for statement in self._sql["swap_in"].split(";"):
                         if statement.strip():
@@ -205,3 +296,9 @@ class Catalog:
     def close(self) -> None:
         with self._lock:
             self._con.close()
+        with self._revision_lock:
+            self._revision_con.close()
+        with self._readers_lock:
+            for con in self._readers:
+                con.close()
+            self._readers.clear()

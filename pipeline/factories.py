@@ -86,7 +86,8 @@ def build_parts(settings: PipelineSettings):
     else:
         store = S3Store(s3_client(settings), settings.bucket)
         queue = SqsQueue(sqs_client(settings), settings.queue_url)
-    catalog = Catalog(data_dir / "catalog.sqlite", energy_version=energy_version, query_version=query_version)
+    catalog = Catalog(data_dir / "catalog.sqlite", energy_version=energy_version, query_version=query_version,
+                      write_timeout_s=settings.catalog_write_timeout_s)
     states = RunStates(store, catalog)
     deps = Deps(store=store, states=states, convert=convert_to_parquet, compute=compute_kpis,
                 energy_version=energy_version, query_version=query_version,

@@ -215,7 +215,7 @@ class Pipeline:
             for sid, s in SCENARIOS.items()
         ]
 
-    def revision(self) -> tuple[int, int]:
+    def revision(self) -> int:
         """A token that changes whenever any run, KPI row or baseline changes.
 
         Cheap for a local store (no store access, microseconds); a remote store is synchronised

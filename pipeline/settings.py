@@ -59,6 +59,8 @@ class PipelineSettings(BaseSettings):
             hold every third of it while it handles them, so the messages of a consumer that
             crashed come back to the queue within ``lease_s`` (or ``visibility_timeout_s`` when
             that is shorter; it stays the queue's own default, for receivers that do not extend).
+        catalog_write_timeout_s: [s] how long a write to the catalog waits for another process's
+            write lock before it is refused with a 503 (reads never wait on it).
         reproduce_delay_s: [s] on SQS, which has no priorities, the delay the pipeline's own
             jobs are sent with so that fresh uploads go first (the local queue uses a priority).
         energy_models: directory of extra energy-model family files (``WAVEBENCH_ENERGY_MODELS``),
@@ -88,6 +90,7 @@ class PipelineSettings(BaseSettings):
     worker_threads: int = Field(default=1, ge=1, le=64)
     reproduce: bool = True
     lease_s: int = Field(default=30, ge=3, le=43200)
+    catalog_write_timeout_s: float = Field(default=10.0, gt=0, le=600)
     reproduce_delay_s: int = Field(default=60, ge=0, le=900)
     hold_fifo: Path | None = None
     energy_models: Path | None = None

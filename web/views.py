@@ -208,7 +208,7 @@ def distributions() -> list[DistributionView]:
     return [DistributionView(id=d.id, title=d.title) for d in DISTRIBUTIONS.values()]
 
 
-def revision(pipeline: Pipeline) -> tuple[int, int]:
+def revision(pipeline: Pipeline) -> int:
     """The catalog's revision: changes with any run, KPI row or baseline (microseconds to read)."""
     return pipeline.revision()
 

@@ -46,6 +46,9 @@ ON CONFLICT (run_id) DO UPDATE SET
 -- The runs table's columns (a catalog file from before a column was added gets it added).
 SELECT name FROM pragma_table_info('runs');
 
+-- name: has_kpis
+SELECT 1 FROM run_kpis WHERE run_id = :run_id LIMIT 1;
+
 -- name: delete_kpis
 DELETE FROM run_kpis WHERE run_id = :run_id;
 
