@@ -6,6 +6,7 @@ models, and this module imports none of them.
 
 from __future__ import annotations
 
+import functools
 import math
 import uuid
 from datetime import UTC, datetime
@@ -19,6 +20,13 @@ from wavebench.core.scenarios import UnknownScenario, get_scenario
 
 RunStatus = Literal["queued", "processing", "done", "rejected", "failed"]
 
+
+
+@functools.lru_cache(maxsize=256)
+def _scenario_hash(scenario_id: str) -> str:
+    """The content hash of a standard scenario (fixed for the process: a run list computes it
+    for every run's entry id)."""
+    return provenance.scenario_hash(get_scenario(scenario_id))
 
 class RunMetadata(BaseModel):
     """What a submitter tells us about a run; stored next to the raw trajectory as metadata.json.
@@ -68,7 +76,7 @@ class RunMetadata(BaseModel):
         record = self.provenance or {}
         return {
             "scenario_id": self.scenario_id,
-            "scenario_hash": record.get("scenario_hash") or provenance.scenario_hash(get_scenario(self.scenario_id)),
+            "scenario_hash": record.get("scenario_hash") or _scenario_hash(self.scenario_id),
             "controller": self.controller,
             "params": self.params,
             "penetration": round(float(self.penetration), 9),

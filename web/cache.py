@@ -7,8 +7,12 @@ kept per (scenario, distribution) together with the catalog's revision
 every write to the catalog, so a new, finished, re-processed, deleted or re-baselined run shows
 at once. ``max_age_s`` is only a safety net for changes outside the catalog: an entry that is
 merely old is served once more while one background thread renders its successor, so readers
-never wait on an age refresh. One reader computes a missing or outdated entry while the others
-wait for it, instead of all of them computing it at once.
+never wait on an age refresh. One reader computes a missing or outdated entry; the others do not
+wait for it: while it renders they get the body it replaces, when there is one (a burst of
+uploads moves the revision every few hundred milliseconds, and each re-render used to hold up
+every reader that arrived during it). Only the first read of a key waits for a render. So a
+change shows to the reader that renders it and to every reader after that render, and an
+answer is at most one render behind the catalog.
 
 Each body is kept as bytes ready to send, gzip-compressed as well (a 1,000-run leaderboard is
 about 0.5 MB of JSON, 60 kB gzipped at the highest level, which costs nothing per request), with an ETag derived from its content, so that a client
@@ -110,20 +114,30 @@ class RenderCache:
         is left to the route, which owns rendering and refreshing.
         """
         entry = self._entries.get(key)
-        if entry is None or entry.fingerprint != fingerprint or time.monotonic() - entry.made_at > self.max_age_s:
+        if entry is None or time.monotonic() - entry.made_at > self.max_age_s:
+            return None
+        if entry.fingerprint != fingerprint and not self._rendering(key):
             return None
         return entry.rendered
 
+    def _rendering(self, key: Hashable) -> bool:
+        """Whether a reader is rendering ``key`` now (so others are given the entry it replaces)."""
+        lock = self._locks.get(key)
+        return lock is not None and lock.locked()
+
     def peek(self, key: Hashable, fingerprint: Hashable, render: Callable[[], bytes]) -> Rendered | None:
-        """The cached body for ``key`` when its fingerprint matches, else None; never blocks.
+        """The cached body for ``key`` when its fingerprint matches, or when another reader is
+        rendering its successor; else None. Never blocks.
 
         An entry older than ``max_age_s`` is still returned while a background thread renders
         its successor with ``render``. Lets an event loop answer hits itself and hand only
         misses to a thread (:meth:`get`).
         """
         entry = self._entries.get(key)
-        if entry is None or entry.fingerprint != fingerprint:
+        if entry is None:
             return None
+        if entry.fingerprint != fingerprint:  # outdated: usable only while its successor renders
+            return entry.rendered if self._rendering(key) else None
         if time.monotonic() - entry.made_at > self.max_age_s and not self._lock(key).locked():
             threading.Thread(target=self._refresh, args=(key, fingerprint, render), daemon=True,
                              name="render-cache-refresh").start()
@@ -134,16 +148,26 @@ class RenderCache:
 
         Cached when the fingerprint matches; when it matches but the entry is older than
         ``max_age_s``, the old body is returned and a background thread renders a new one.
-        Otherwise rendered now; errors from ``render`` propagate and nothing is cached.
+        When another reader is rendering it, the body that render replaces (or, on a first
+        read, the render once it is done). Otherwise rendered now; errors from ``render``
+        propagate and nothing is cached.
         """
         cached = self.peek(key, fingerprint, render)
         if cached is not None:
             return cached
-        with self._lock(key):
+        lock = self._lock(key)
+        if not lock.acquire(blocking=False):
+            entry = self._entries.get(key)
+            if entry is not None:  # rendered by another reader now: not worth waiting for
+                return entry.rendered
+            lock.acquire()
+        try:
             entry = self._entries.get(key)  # another reader may have rendered it meanwhile
             if entry is not None and entry.fingerprint == fingerprint:
                 return entry.rendered
             return self._render(key, fingerprint, render)
+        finally:
+            lock.release()
 
     def clear(self) -> None:
         """Forget every entry (after a change this process made and wants visible at once)."""

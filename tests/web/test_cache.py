@@ -1,4 +1,4 @@
-"""The leaderboard render cache: fingerprints, age refreshes and one render per key at a time."""
+"""The leaderboard render cache: fingerprints, age refreshes, one render per key at a time, and no reader waiting on another's re-render."""
 
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ def test_an_old_entry_is_served_once_more_while_it_is_refreshed():
     assert cache.get("k", 1, lambda: b"never").body != b"v0"
 
 
-def test_concurrent_readers_wait_for_one_render():
+def test_concurrent_first_readers_wait_for_one_render():
     cache, calls, release = RenderCache(max_age_s=60), [], threading.Event()
 
     def render():
@@ -79,3 +79,31 @@ def test_peek_answers_hits_only_and_never_renders_a_miss():
     cache.get("k", 1, render)
     assert cache.peek("k", 1, render).body == b"body"
     assert cache.peek("k", 2, render) is None and len(calls) == 1
+
+
+def test_while_one_reader_renders_a_new_revision_the_others_get_the_body_it_replaces():
+    cache = RenderCache(max_age_s=60)
+    cache.get("k", 1, lambda: b"old")
+    started, release = threading.Event(), threading.Event()
+
+    def slow():
+        started.set()
+        assert release.wait(timeout=10)
+        return b"new"
+
+    renderer = threading.Thread(target=lambda: cache.get("k", 2, slow))
+    renderer.start()
+    assert started.wait(timeout=10)
+    # The render of revision 2 is held: other readers of revision 2 are answered at once, with
+    # revision 1's body, by every way in (none of them renders: their render would fail).
+    def never() -> bytes:
+        raise AssertionError("a second render")
+
+    assert cache.get("k", 2, never).body == b"old"
+    assert cache.peek("k", 2, never).body == b"old"
+    assert cache.fresh("k", 2).body == b"old"
+    release.set()
+    renderer.join(timeout=10)
+    assert cache.get("k", 2, never).body == b"new"
+    assert cache.fresh("k", 3) is None  # outdated and nobody rendering: the route renders
+

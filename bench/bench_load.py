@@ -1,0 +1,293 @@
+"""Reads during an upload burst: 50 concurrent uploads while 200 clients read, on loopback.
+
+Builds a store with ``--runs`` done runs of one scenario (two processed by the real pipeline, the
+rest recorded through the run-state path, as bench/bench_web.py does), serves it with ``wavebench
+serve`` in its own process with its embedded consumer (the default deployment: uploads are
+validated, converted and scored in the same process that answers the readers), and then:
+
+1. **quiet**: ``wrk`` with ``--clients`` keep-alive connections reads for ``--quiet`` seconds with
+   no upload: the baseline, measured in the same run;
+2. **burst**: ``--uploads`` clients upload one realistic run each, all at once, then each uploads
+   again as soon as its previous run is processed, until ``--duration`` seconds have passed (the
+   catalog's revision moves with every queued, processing and done status, so the leaderboard is
+   re-rendered throughout), while ``wrk`` reads in slices of ``--slice`` seconds.
+
+The reads are a browsing mix, rotated per request by a wrk Lua script: the leaderboard JSON (gzip,
+as browsers ask), the leaderboard page, the run list and one run's JSON. Each slice reports its
+p50 and p99; the figure is the **worst slice's p99** (the goal: under 100 ms throughout, not only
+on average), with its ratio to the quiet p99. Afterwards every upload must have been answered
+202, and every accepted run must be processed exactly once (status done, one KPI row per
+distribution, once in the run list) within ``--settle`` seconds; any read error (non-2xx/3xx, a
+socket error or timeout reported by wrk) fails the benchmark.
+
+Whole server process, started fresh (imports compiled as the install left them: this benchmark
+does not unset PYTHONDONTWRITEBYTECODE; the server is warmed before anything is timed).
+
+Run: ``.venv/bin/python bench/bench_load.py [--runs 500] [--uploads 50] [--clients 200] [--duration 60]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_web import SCENARIO, Load, _free_port, build_store, parse_wrk  # noqa: E402
+from trajectories import road_wave, write  # noqa: E402  (tests/web, put on the path by bench_web)
+
+from wavebench.energy.distributions import DISTRIBUTIONS  # noqa: E402
+from wavebench.web.auth import TokenStore  # noqa: E402
+
+P99_GOAL_MS = 100.0
+
+_MIX = """
+paths = {%s}
+i = 0
+request = function()
+  i = i + 1
+  return wrk.format("GET", paths[(i %% #paths) + 1], {["Accept-Encoding"] = "gzip"})
+end
+"""
+
+
+def start_server(data_dir: Path, workers: int = 1) -> tuple[subprocess.Popen, str]:
+    """``wavebench serve`` with its consumer on a free loopback port (``--workers``: see serve)."""
+    port = _free_port()
+    exe = Path(sys.executable).with_name("wavebench")
+    env = {**os.environ, "LIBSUMO_AS_TRACI": "quiet", "WAVEBENCH_REPRODUCE": "false"}
+    proc = subprocess.Popen([str(exe), "serve", "--port", str(port), "--data", str(data_dir), "--log-level", "warning",
+                             "--workers", str(workers)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    line = proc.stdout.readline()
+    if "leaderboard on" not in line:
+        proc.kill()
+        raise SystemExit(f"server did not start: {line}{proc.stderr.read()}")
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            httpx.get(f"{url}/healthz", timeout=2).raise_for_status()
+            return proc, url
+        except httpx.TransportError:
+            time.sleep(0.1)
+    proc.kill()
+    raise SystemExit("server did not answer within 60 s")
+
+
+class Probe:
+    """One more reader, on its own keep-alive connection, reading the mix every ``every_s``
+    seconds and keeping (time, latency) of each read: the percentiles per slice of time that
+    one long ``wrk`` run cannot give. A failed read fails the benchmark."""
+
+    def __init__(self, url: str, paths: list[str], every_s: float = 0.01) -> None:
+        self.url, self.paths, self.every_s = url, paths, every_s
+        self.samples: list[tuple[float, float]] = []
+        self.errors: list[str] = []
+        self.started = threading.Event()
+        self._stop = threading.Event()
+        self.t0 = 0.0
+
+    def run(self) -> None:
+        with httpx.Client(base_url=self.url, timeout=30, headers={"Accept-Encoding": "gzip"}) as c:
+            c.get(self.paths[0])
+            self.t0 = time.monotonic()
+            self.started.set()
+            k = 0
+            while not self._stop.is_set():
+                path = self.paths[k % len(self.paths)]
+                k += 1
+                t = time.monotonic()
+                try:
+                    status = c.get(path).status_code
+                except httpx.HTTPError as exc:
+                    status = repr(exc)
+                self.samples.append((t - self.t0, (time.monotonic() - t) * 1e3))
+                if status not in (200, 304):
+                    self.errors.append(f"{path}: {status}")
+                self._stop.wait(self.every_s)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _within(self, a: float, b: float) -> list[float]:
+        return sorted(ms for t, ms in self.samples if a <= t < b)
+
+    def count(self, a: float, b: float) -> int:
+        return len(self._within(a, b))
+
+    def p99(self, a: float, b: float) -> float:
+        ms = self._within(a, b)
+        return ms[min(len(ms) - 1, int(0.99 * len(ms)))] if ms else float("nan")
+
+
+def wrk_mix(url: str, paths: list[str], connections: int, seconds: int, script: Path, probe: Probe) -> Load:
+    """One ``wrk`` run of ``seconds`` over the mix, with ``probe`` reading beside it meanwhile."""
+    exe = shutil.which("wrk")
+    if exe is None:
+        raise SystemExit("wrk is not installed: run `make system` (or apt-get install -y wrk)")
+    script.write_text(_MIX % ", ".join(f'"{p}"' for p in paths))
+    wrk = subprocess.Popen([exe, "-t1", f"-c{connections}", f"-d{seconds}s", "--latency", "--timeout", "10s",
+                            "-s", str(script), url], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    prober = threading.Thread(target=probe.run)
+    prober.start()
+    try:
+        out, err = wrk.communicate(timeout=seconds + 60)
+    finally:
+        probe.stop()
+        prober.join(60)
+    if probe.errors:
+        raise SystemExit(f"the probe saw failed reads: {probe.errors[:5]}")
+    done = subprocess.CompletedProcess(wrk.args, wrk.returncode, out, err)
+    if done.returncode != 0:
+        raise SystemExit(f"wrk failed ({done.returncode}): {done.stderr}{done.stdout}")
+    return parse_wrk(done.stdout)
+
+
+class Uploaders:
+    """``n`` clients, each uploading a run, waiting until it is processed, and uploading the next."""
+
+    def __init__(self, url: str, token: str, files: list[Path], until: float, settle_s: float) -> None:
+        self.url, self.token, self.files, self.until, self.settle_s = url, token, files, until, settle_s
+        self.accepted: list[str] = []
+        self.refused: list[str] = []
+        self.upload_s: list[float] = []
+        self._lock = threading.Lock()
+        self._seed = iter(range(10**6))
+
+    def _one(self, k: int) -> None:
+        with httpx.Client(base_url=self.url, timeout=120, headers={"Authorization": f"Bearer {self.token}"}) as c:
+            while time.monotonic() < self.until:
+                path = self.files[k % len(self.files)]
+                with self._lock:
+                    seed = next(self._seed)
+                t0 = time.perf_counter()
+                r = c.post("/api/v1/runs", files={"file": (path.name, path.read_bytes())},
+                           data={"scenario_id": SCENARIO, "controller": "follower_stopper", "seed": str(seed),
+                                 "params": '{"v_des": %.2f}' % (4 + (k % 7) * 0.5), "penetration": "0.05"})
+                with self._lock:
+                    self.upload_s.append(time.perf_counter() - t0)
+                    (self.accepted if r.status_code == 202 else self.refused).append(
+                        r.json()["run_id"] if r.status_code == 202 else f"{r.status_code} {r.text[:200]}")
+                if r.status_code != 202:
+                    return
+                run_id = r.json()["run_id"]
+                deadline = time.monotonic() + self.settle_s
+                while time.monotonic() < deadline:  # bounded: then the next upload
+                    if c.get(f"/api/v1/runs/{run_id}").json()["status"] in ("done", "rejected", "failed"):
+                        break
+                    time.sleep(0.25)
+
+    def run(self, n: int) -> concurrent.futures.Future:
+        pool = concurrent.futures.ThreadPoolExecutor(n)
+        futures = [pool.submit(self._one, k) for k in range(n)]
+        pool.shutdown(wait=False)
+        return futures
+
+
+def check_exactly_once(url: str, accepted: list[str], settle_s: float) -> dict[str, int]:
+    """Wait (bounded) until every accepted run is settled; count outcomes and check KPI rows."""
+    deadline = time.monotonic() + settle_s
+    with httpx.Client(base_url=url, timeout=30) as c:
+        while True:
+            statuses = {r["run_id"]: r["status"] for r in c.get("/api/v1/runs?limit=5000").json()}
+            pending = [r for r in accepted if statuses.get(r) not in ("done", "rejected", "failed")]
+            if not pending or time.monotonic() > deadline:
+                break
+            time.sleep(0.5)
+        listed = [r["run_id"] for r in c.get("/api/v1/runs?limit=5000").json()]
+        lost = [r for r in accepted if r not in statuses]
+        twice = [r for r in accepted if listed.count(r) != 1]
+        not_done = [r for r in accepted if statuses.get(r) != "done"]
+        rows = c.get(f"/api/v1/leaderboard/{SCENARIO}").json()["rows"]
+        per_run = {r: sum(1 for row in rows if row["run_id"] == r) for r in accepted}
+    if lost or twice or not_done or any(n != 1 for n in per_run.values()):
+        raise SystemExit(f"runs lost {lost[:5]}, listed twice {twice[:5]}, not done {not_done[:5]} "
+                         f"(of {len(accepted)}), ranked rows per run {sorted(set(per_run.values()))}")
+    return {"done": len(accepted), "distributions": len(DISTRIBUTIONS)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=500, help="done runs in the store before the burst")
+    parser.add_argument("--uploads", type=int, default=50, help="concurrent uploading clients")
+    parser.add_argument("--clients", type=int, default=200, help="concurrent reading connections")
+    parser.add_argument("--duration", type=int, default=60, help="[s] length of the burst")
+    parser.add_argument("--slice", type=int, default=5, help="[s] length of one measured slice")
+    parser.add_argument("--quiet", type=int, default=10, help="[s] baseline reads with no upload")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="wavebench serve --workers N (N > 1: the consumer runs beside the server processes)")
+    parser.add_argument("--all-reads", action="store_true",
+                        help="add the run list and a run's JSON (uncached routes) to the mix")
+    parser.add_argument("--settle", type=float, default=300.0, help="[s] bound on processing the accepted runs")
+    args = parser.parse_args()
+
+    with tempfile.TemporaryDirectory(prefix="wavebench-load-") as tmp:
+        data = Path(tmp) / "data"
+        build_store(data, args.runs, n_entries=max(1, args.runs // 5))
+        token = TokenStore.in_data_dir(data).create("load", admin=False)
+        files = []
+        for k in range(5):
+            files.append(write(road_wave(SCENARIO, amplitude=1.0 + 0.5 * k, spacing=60.0), Path(tmp) / f"up{k}.parquet"))
+        proc, url = start_server(data, args.workers)
+        try:
+            runs = httpx.get(f"{url}/api/v1/runs", timeout=30).json()
+            board = f"/api/v1/leaderboard/{SCENARIO}"
+            paths = [board, board, board, f"/leaderboard/{SCENARIO}"] + (
+                ["/api/v1/runs?limit=50", f"/api/v1/runs/{runs[0]['run_id']}"] if args.all_reads else [])
+            for p in paths:
+                httpx.get(url + p, timeout=60).raise_for_status()
+            script = Path(tmp) / "mix.lua"
+            quiet_probe = Probe(url, paths)
+            quiet = wrk_mix(url, paths, args.clients, args.quiet, script, probe=quiet_probe)
+            print(f"quiet: {args.clients} clients, p50 {quiet.p50_ms:.2f} ms, p99 {quiet.p99_ms:.2f} ms, "
+                  f"{quiet.rate:.0f} req/s; probe p99 {quiet_probe.p99(0, 1e9):.2f} ms")
+
+            probe = Probe(url, paths)
+            box: list[Load] = []
+            reads = threading.Thread(target=lambda: box.append(
+                wrk_mix(url, paths, args.clients, args.duration, script, probe=probe)))
+            reads.start()
+            assert probe.started.wait(60), "wrk did not start"
+            start = time.monotonic()
+            uploaders = Uploaders(url, token, files, start + args.duration - 2, args.settle)
+            futures = uploaders.run(args.uploads)
+            reads.join(args.duration + 120)
+            burst = box[0]
+            slices = [(t, probe.p99(t, t + args.slice), probe.count(t, t + args.slice))
+                      for t in range(0, args.duration - args.slice + 1, args.slice)]
+            for t, p99, n in slices:
+                print(f"  {t:3d}-{t + args.slice:3d} s: probe p99 {p99:7.2f} ms ({n} probes)")
+            for f in futures:
+                f.result(timeout=args.settle + 120)
+            if uploaders.refused:
+                raise SystemExit(f"{len(uploaders.refused)} uploads refused: {uploaders.refused[:3]}")
+            outcome = check_exactly_once(url, uploaders.accepted, args.settle)
+        finally:
+            proc.terminate()
+            proc.wait(30)
+
+    worst = max(p99 for _, p99, _ in slices)
+    uploads = sorted(uploaders.upload_s)
+    print(f"burst: {args.uploads} uploading clients, {outcome['done']} runs uploaded and processed exactly once, "
+          f"upload answer p50 {uploads[len(uploads) // 2] * 1e3:.0f} ms, max {uploads[-1] * 1e3:.0f} ms")
+    print(f"reads ({args.clients} wrk clients + 1 probe): {burst.requests} requests, 0 errors, {burst.rate:.0f} req/s "
+          f"({burst.rate / quiet.rate:.2f}x quiet); wrk p50 {burst.p50_ms:.2f} ms, p99 {burst.p99_ms:.2f} ms "
+          f"({burst.p99_ms / quiet.p99_ms:.2f}x quiet)")
+    print(f"worst {args.slice}-s slice p99 of the probe: {worst:.2f} ms = {worst / quiet_probe.p99(0, 1e9):.2f}x its "
+          f"quiet p99 (goal < {P99_GOAL_MS:.0f} ms throughout, and wrk's p99: "
+          f"{'met' if worst < P99_GOAL_MS and burst.p99_ms < P99_GOAL_MS else 'NOT met'})")
+
+
+if __name__ == "__main__":
+    main()
