@@ -11,6 +11,11 @@ must have SUMO's ``<fcd-export>`` root.
 A file that cannot be decoded (damaged gzip, invalid XML, bytes that are not text) is the
 submitter's mistake: every such error (``DECODE_ERRORS``) becomes a ``TrajectoryError`` naming the
 file, so the run is rejected rather than retried. ``ReadLimits`` bound what a file may take.
+
+SUMO FCD XML is read by expat directly (:func:`fcd_records`), not through ElementTree: no tree is
+built, every element's depth is counted, and a DOCTYPE is refused the moment it starts, before any
+entity it declares could expand (billion laughs) or be fetched (``SYSTEM "file:///etc/passwd"``).
+SUMO never writes one.
 """
 
 from __future__ import annotations
@@ -18,7 +23,8 @@ from __future__ import annotations
 import gzip
 import xml.etree.ElementTree as ET
 import zlib
-from dataclasses import dataclass, field
+from collections.abc import Iterator
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import BinaryIO
 from xml.parsers import expat
@@ -28,7 +34,15 @@ import pyarrow.parquet as pq
 
 from wavebench.core import trajectory as contract
 from wavebench.core.errors import Problem, TrajectoryError
-from wavebench.pipeline.settings import MAX_DECOMPRESSED_BYTES, MAX_LINE_BYTES, PipelineSettings
+from wavebench.pipeline.settings import (
+    MAX_COLUMNS,
+    MAX_DECOMPRESSED_BYTES,
+    MAX_LINE_BYTES,
+    MAX_ROWS,
+    MAX_VEHICLES,
+    MAX_XML_DEPTH,
+    PipelineSettings,
+)
 
 #: Format names accepted by ``fmt=`` and written into conversion reports.
 CSV, PARQUET = "csv", "parquet"
@@ -96,28 +110,40 @@ def decode_problem(exc: BaseException) -> str:
 class ReadLimits:
     """How much of a file the readers take before rejecting it (``PipelineSettings``).
 
+    Every limit is checked while the file streams, so a file that breaks one is rejected after
+    reading at most about one chunk past it. The messages name the setting and its value.
+
     Attributes:
         max_line_bytes: [bytes] longest CSV line (newline not counted); for XML, the most bytes
             read without a complete element.
         max_decompressed_bytes: [bytes] most bytes read from the file after decompression.
+        max_columns: [columns] most columns of a CSV header or Parquet schema, or attributes
+            (plus the time) of a SUMO XML vehicle.
+        max_rows: [rows] most data rows (``<vehicle>`` records of SUMO XML).
+        max_vehicles: [vehicles] most distinct vehicle ids (checked by the validator).
+        max_xml_depth: [elements] deepest element nesting of an XML file.
     """
 
     max_line_bytes: int = MAX_LINE_BYTES
     max_decompressed_bytes: int = MAX_DECOMPRESSED_BYTES
+    max_columns: int = MAX_COLUMNS
+    max_rows: int = MAX_ROWS
+    max_vehicles: int = MAX_VEHICLES
+    max_xml_depth: int = MAX_XML_DEPTH
 
     @classmethod
     def of(cls, settings: PipelineSettings | None) -> ReadLimits:
         """The limits of ``settings``; the defaults when there are none."""
         if settings is None:
             return cls()
-        return cls(settings.max_line_bytes, settings.max_decompressed_bytes)
+        return cls(**{f.name: getattr(settings, f.name) for f in fields(cls)})
 
 
 class LimitExceeded(TrajectoryError):
     """The file breaks a :class:`ReadLimits` limit: the submitter's to fix, so a rejection."""
 
-    def __init__(self, file: str, message: str) -> None:
-        super().__init__(f"{file}: {message}", [Problem(message, file)])
+    def __init__(self, file: str, message: str, row: int | None = None, column: str | None = None) -> None:
+        super().__init__(f"{file}: {message}", [Problem(message, file, row, column)])
 
 
 def too_large(file: str, limits: ReadLimits) -> LimitExceeded:
@@ -125,33 +151,142 @@ def too_large(file: str, limits: ReadLimits) -> LimitExceeded:
                                "(after decompression)")
 
 
-class CountingReader:
-    """A binary file that raises :class:`LimitExceeded` past the limits (for XML's ``iterparse``).
+def too_many_columns(file: str, count: int, limits: ReadLimits, first_extra: str | None = None) -> LimitExceeded:
+    return LimitExceeded(file, f"has {count} columns, more than max_columns = {limits.max_columns}",
+                         column=first_extra)
 
-    ``mark()`` is called whenever a complete element was parsed; more than ``max_line_bytes``
-    read since the last mark is one element (or text) too long.
-    """
+
+def too_many_rows(file: str, limits: ReadLimits, count: int | None = None) -> LimitExceeded:
+    """``count`` rows when the file says how many it has (Parquet), else stopped at the first one too many."""
+    if count is not None:
+        return LimitExceeded(file, f"has {count} data rows, more than max_rows = {limits.max_rows}")
+    return LimitExceeded(file, f"has more than max_rows = {limits.max_rows} data rows", row=limits.max_rows + 1)
+
+
+def _element_too_long(file: str, limits: ReadLimits) -> LimitExceeded:
+    return LimitExceeded(file, "an XML element (or the text between two) is longer than "
+                               f"max_line_bytes = {limits.max_line_bytes} bytes")
+
+
+class CountingReader:
+    """A binary file that raises :class:`LimitExceeded` past ``max_decompressed_bytes``."""
 
     def __init__(self, f: BinaryIO, file: str, limits: ReadLimits) -> None:
         self._f, self._file, self._limits = f, file, limits
         self.total = 0
-        self._marked = 0
-
-    def mark(self) -> None:
-        self._marked = self.total
 
     def read(self, n: int = -1) -> bytes:
         data = self._f.read(n)
         self.total += len(data)
         if self.total > self._limits.max_decompressed_bytes:
             raise too_large(self._file, self._limits)
-        if self.total - self._marked > self._limits.max_line_bytes + len(data):
-            # A whole read beyond the limit without one element: no real SUMO record is that long.
-            raise LimitExceeded(self._file, "an XML element (or the text between two) is longer than "
-                                            f"max_line_bytes = {self._limits.max_line_bytes} bytes")
         return data
 
 
+#: [bytes] fed to expat at a time: the most an XML element can grow past ``max_line_bytes``
+#: before the check between two feeds sees it.
+XML_BLOCK_BYTES = 1 << 16
+#: One SUMO ``<vehicle>``: the time of its ``<timestep>`` (None outside one) and its attributes.
+FcdRecord = tuple[str | None, dict[str, str]]
+
+
+class _FcdHandlers:
+    """expat callbacks that collect ``<vehicle>`` records and enforce the XML limits."""
+
+    def __init__(self, parser, file: str, limits: ReadLimits) -> None:
+        self._parser, self._file, self._limits = parser, file, limits
+        self.depth = 0
+        self.root: str | None = None
+        self.time: str | None = None
+        self.records: list[FcdRecord] = []
+        self.count = 0  # <vehicle> records so far
+        self.elements = 0  # elements of any kind so far
+        self.last_event = 0  # [bytes] offset of the latest element start or end
+        parser.StartElementHandler = self.start
+        parser.EndElementHandler = self.end
+        parser.StartDoctypeDeclHandler = self.doctype
+        parser.EntityDeclHandler = self.entity
+        parser.ExternalEntityRefHandler = self.external
+
+    def _where(self) -> str:
+        return f"line {self._parser.CurrentLineNumber}, column {self._parser.CurrentColumnNumber + 1}"
+
+    def _event(self) -> None:
+        at = self._parser.CurrentByteIndex
+        if at - self.last_event > self._limits.max_line_bytes:
+            raise _element_too_long(self._file, self._limits)
+        self.last_event = at
+
+    def start(self, tag: str, attrs: dict[str, str]) -> None:
+        self._event()
+        self.depth += 1
+        self.elements += 1
+        if self.elements > 2 * self._limits.max_rows:  # empty time steps cost time too, without rows
+            raise LimitExceeded(self._file, f"has more than 2 × max_rows = {2 * self._limits.max_rows} XML elements "
+                                            f"(max_rows = {self._limits.max_rows})")
+        if self.depth > self._limits.max_xml_depth:
+            raise LimitExceeded(self._file, f"<{tag}> at {self._where()} is nested {self.depth} elements deep, "
+                                            f"more than max_xml_depth = {self._limits.max_xml_depth}")
+        if self.root is None:
+            self.root = tag
+            if tag != "fcd-export":
+                message = f"XML root <{tag}> is not SUMO FCD output (<fcd-export>)"
+                raise TrajectoryError(f"{self._file}: {message}", [Problem(message, self._file)])
+        elif tag == "timestep":
+            self.time = attrs.get("time")
+        elif tag == "vehicle":
+            self.count += 1
+            if self.count > self._limits.max_rows:
+                raise too_many_rows(self._file, self._limits)
+            self.records.append((self.time, attrs))
+
+    def end(self, tag: str) -> None:
+        self._event()
+        self.depth -= 1
+
+    def doctype(self, name: str, *_: object) -> None:
+        message = (f"a DOCTYPE declaration (<!DOCTYPE {name}>) at {self._where()}: SUMO FCD XML has none, and "
+                   "document type and entity declarations are refused (entities can expand without bound or "
+                   "read other files)")
+        raise TrajectoryError(f"{self._file}: {message}", [Problem(message, self._file)])
+
+    def entity(self, name: str, *_: object) -> None:
+        message = f"an entity declaration ({name!r}) at {self._where()}: entity declarations are refused"
+        raise TrajectoryError(f"{self._file}: {message}", [Problem(message, self._file)])
+
+    def external(self, context: str | None, base: str | None, system_id: str | None, public_id: str | None) -> int:
+        message = f"a reference to an external entity ({system_id!r}) at {self._where()}: never fetched, refused"
+        raise TrajectoryError(f"{self._file}: {message}", [Problem(message, self._file)])
+
+
+def fcd_records(path: Path, compression: str | None, limits: ReadLimits) -> Iterator[list[FcdRecord]]:
+    """The ``<vehicle>`` records of a SUMO FCD XML file, in file order, a batch per block read.
+
+    Memory holds one block and its records; nothing of the document is kept.
+
+    Raises:
+        TrajectoryError: a root other than ``<fcd-export>``, or a DOCTYPE / entity declaration.
+        LimitExceeded: past ``max_xml_depth``, ``max_rows``, ``max_line_bytes`` (one element) or
+            ``max_decompressed_bytes``.
+        xml.parsers.expat.ExpatError, zlib.error, EOFError, OSError: not well-formed XML or
+            damaged gzip (``DECODE_ERRORS``).
+    """
+    file = path.name
+    parser = expat.ParserCreate()
+    parser.SetParamEntityParsing(expat.XML_PARAM_ENTITY_PARSING_NEVER)
+    handlers = _FcdHandlers(parser, file, limits)
+    with _open(path, compression) as f:
+        counted = CountingReader(f, file, limits)
+        while True:
+            block = counted.read(XML_BLOCK_BYTES)
+            parser.Parse(block, not block)
+            if counted.total - handlers.last_event > limits.max_line_bytes:
+                raise _element_too_long(file, limits)
+            if handlers.records:
+                yield handlers.records
+                handlers.records = []
+            if not block:
+                return
 
 
 @dataclass(frozen=True)
@@ -234,24 +369,16 @@ def _xml_attributes(path: Path, compression: str | None, limits: ReadLimits) -> 
 
     Raises:
         TrajectoryError: not well-formed XML or damaged gzip, a root other than ``<fcd-export>``,
-            or no vehicle; ``LimitExceeded`` past ``limits``.
+            a DOCTYPE, or no vehicle; ``LimitExceeded`` past ``limits``.
     """
-    root = None
-    with _open(path, compression) as f:
-        counted = CountingReader(f, path.name, limits)
-        try:
-            for event, elem in ET.iterparse(counted, events=("start", "end")):
-                counted.mark()
-                if root is None:
-                    root = elem.tag
-                    if root != "fcd-export":
-                        raise _fail(path, f"XML root <{root}> is not SUMO FCD output (<fcd-export>)")
-                elif event == "end" and elem.tag == "vehicle":
-                    return list(elem.attrib)
-                elif event == "end" and elem.tag == "timestep":
-                    elem.clear()  # long empty warm-ups: keep memory flat while looking
-        except DECODE_ERRORS as exc:
-            raise _fail(path, decode_problem(exc)) from exc
+    records = fcd_records(path, compression, limits)
+    try:
+        for batch in records:
+            return list(batch[0][1])
+    except DECODE_ERRORS as exc:
+        raise _fail(path, decode_problem(exc)) from exc
+    finally:
+        records.close()
     raise _fail(path, "the file has no vehicle records (no data rows)")
 
 
@@ -317,18 +444,30 @@ def detect(path: Path, fmt: str | None = None, limits: ReadLimits | None = None)
         if compression:
             raise _fail(path, "a gzip-compressed Parquet file; Parquet compresses itself, upload it as is")
         try:
-            names = pq.read_schema(path).names
+            meta = pq.read_metadata(path)
+            names = meta.schema.to_arrow_schema().names
         except Exception as exc:  # pyarrow raises several types for a damaged footer
             raise _fail(path, f"not a readable Parquet file ({exc})") from exc
+        # Leaf columns count too: one struct column can hide thousands.
+        width = max(len(names), meta.num_columns)
+        if width > limits.max_columns:
+            extra = names[limits.max_columns] if len(names) > limits.max_columns else None
+            raise too_many_columns(path.name, width, limits, extra)
+        if meta.num_rows > limits.max_rows:  # the footer says so: refused before a row is read
+            raise too_many_rows(path.name, limits, meta.num_rows)
         sumo = fmt == FCD_PARQUET or (fmt is None and ("vehicle_id" in names or "timestep_time" in names))
         renames, ignored = _renames(path, names, sumo)
         return SourceSpec(path, FCD_PARQUET if sumo else PARQUET, None, ",", renames, ignored, limits)
     if container == "xml":
         attrs = _xml_attributes(path, compression, limits)
         names = ["timestep_time", *(f"vehicle_{a}" for a in attrs)]
+        if len(names) > limits.max_columns:
+            raise too_many_columns(path.name, len(names), limits, names[limits.max_columns])
         renames, ignored = _renames(path, names, True)
         return SourceSpec(path, FCD_XML, compression, ",", renames, ignored, limits)
     names, delimiter = _csv_header(path, head)
+    if len(names) > limits.max_columns:  # the header as far as sniffed: may be longer still
+        raise too_many_columns(path.name, len(names), limits, names[limits.max_columns])
     sumo = fmt == FCD_CSV or (fmt is None and ("timestep_time" in names or "vehicle_id" in names))
     renames, ignored = _renames(path, names, sumo)
     return SourceSpec(path, FCD_CSV if sumo else CSV, compression, delimiter, renames, ignored, limits)

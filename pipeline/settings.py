@@ -20,6 +20,19 @@ MAX_LINE_BYTES = 1 << 20
 MAX_DECOMPRESSED_BYTES = 16 * 1024**3
 #: Default of ``max_filename_chars``: the common file-system limit for one name.
 MAX_FILENAME_CHARS = 255
+#: Default of ``max_columns``: the contract has 22 columns and SUMO's FCD output with every
+#: optional attribute about 40, so 256 leaves room for any simulator's extra columns, while a
+#: header of a hundred thousand columns (a DoS on the parser and on the error report) is refused.
+MAX_COLUMNS = 256
+#: Default of ``max_rows``: the I-210 scenario writes about 5 M rows (one per vehicle per step);
+#: 50 M is ten of those, a long run with a fine step, and bounds the time one file can take.
+MAX_ROWS = 50_000_000
+#: Default of ``max_vehicles``: an I-210 run has a few thousand vehicles; 1 M distinct ids is far
+#: beyond any real scenario and bounds the per-vehicle state (about 100 bytes a vehicle).
+MAX_VEHICLES = 1_000_000
+#: Default of ``max_xml_depth``: SUMO's FCD XML nests three deep (``fcd-export`` > ``timestep`` >
+#: ``vehicle``); 16 leaves room for wrappers and is nowhere near a nesting bomb.
+MAX_XML_DEPTH = 16
 
 # S3's bucket naming rules, minus the rarely used dotted form.
 _BUCKET = re.compile(r"^[a-z0-9][a-z0-9-]{1,61}[a-z0-9]$")
@@ -45,6 +58,17 @@ class PipelineSettings(BaseSettings):
             ``MAX_DECOMPRESSED_BYTES``: 8 × the default upload limit, room for any real gzip CSV
             at that limit, while a gzip bomb stops there instead of running for hours.
         max_filename_chars: longest file name an upload may give; a longer one is refused.
+        max_columns: [columns] most columns a CSV header or Parquet schema (or attributes of a
+            SUMO XML ``<vehicle>``) may have; more rejects the run before any row is read.
+            Default ``MAX_COLUMNS``.
+        max_rows: [rows] most data rows a trajectory may have (``<vehicle>`` records for SUMO
+            XML); reading stops at the first row past it and rejects the run. Default
+            ``MAX_ROWS``.
+        max_vehicles: [vehicles] most distinct vehicle ids a trajectory may have; reading stops
+            at the chunk that passes it and rejects the run. Default ``MAX_VEHICLES``.
+        max_xml_depth: [elements] deepest nesting of elements in a SUMO FCD XML file; a deeper
+            element rejects the run. Default ``MAX_XML_DEPTH``. (A DOCTYPE or entity declaration
+            is always refused: SUMO never writes one.)
         max_receives: a message received this many times without success goes to the dead-letter
             queue (SQS: the queue's RedrivePolicy maxReceiveCount).
         visibility_timeout_s: [s] how long a received message stays hidden; a worker killed
@@ -59,6 +83,9 @@ class PipelineSettings(BaseSettings):
             hold every third of it while it handles them, so the messages of a consumer that
             crashed come back to the queue within ``lease_s`` (or ``visibility_timeout_s`` when
             that is shorter; it stays the queue's own default, for receivers that do not extend).
+        max_backoff_s: [s] longest pause between a failed message's attempts (the pause doubles
+            from ``retry_delay_s``), and between the consumer's attempts to reach an unreachable
+            store or queue: how long recovery can lag once the endpoint is back.
         catalog_write_timeout_s: [s] how long a write to the catalog waits for another process's
             write lock before it is refused with a 503 (reads never wait on it).
         reproduce_delay_s: [s] on SQS, which has no priorities, the delay the pipeline's own
@@ -82,6 +109,10 @@ class PipelineSettings(BaseSettings):
     max_line_bytes: int = Field(default=MAX_LINE_BYTES, ge=1024)
     max_decompressed_bytes: int = Field(default=MAX_DECOMPRESSED_BYTES, gt=0)
     max_filename_chars: int = Field(default=MAX_FILENAME_CHARS, ge=16, le=4096)
+    max_columns: int = Field(default=MAX_COLUMNS, ge=4)
+    max_rows: int = Field(default=MAX_ROWS, ge=1)
+    max_vehicles: int = Field(default=MAX_VEHICLES, ge=1)
+    max_xml_depth: int = Field(default=MAX_XML_DEPTH, ge=3, le=1000)
     max_receives: int = Field(default=5, ge=1, le=1000)
     visibility_timeout_s: int = Field(default=300, ge=1, le=43200)
     retry_delay_s: int = Field(default=2, ge=0, le=43200)
@@ -90,6 +121,7 @@ class PipelineSettings(BaseSettings):
     worker_threads: int = Field(default=1, ge=1, le=64)
     reproduce: bool = True
     lease_s: int = Field(default=30, ge=3, le=43200)
+    max_backoff_s: float = Field(default=30.0, gt=0, le=900)
     catalog_write_timeout_s: float = Field(default=10.0, gt=0, le=600)
     reproduce_delay_s: int = Field(default=60, ge=0, le=900)
     hold_fifo: Path | None = None

@@ -6,34 +6,37 @@ the file. CSV numbers are parsed as float64 directly; a block in which one does 
 read again as text, and XML values always stay text, so that validation can name the exact row
 and column of a value that is not a number (``wavebench.pipeline.validate``).
 
-Two limits (``formats.ReadLimits``, from the settings, carried by the ``SourceSpec``) keep a hostile file from taking unbounded
-memory or time: the longest line (CSV) or stretch without a complete element (XML), and the most
-bytes the file may decompress to. Breaking one raises ``formats.LimitExceeded``, a rejection.
+Limits (``formats.ReadLimits``, from the settings, carried by the ``SourceSpec``) keep a hostile
+file from taking unbounded memory or time: the longest line (CSV) or stretch without a complete
+element (XML), the most bytes the file may decompress to, the most columns and rows, and (XML)
+the deepest nesting. Each is checked as the file streams, and breaking one raises
+``formats.LimitExceeded``, a rejection, at the chunk that breaks it.
 """
 
 from __future__ import annotations
 
-import gzip
-import xml.etree.ElementTree as ET
 from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.csv as pcsv
 import pyarrow.parquet as pq
 
 from wavebench.core import trajectory as contract
-from wavebench.core.errors import Problem
+from wavebench.core.errors import Problem, TrajectoryError
 from wavebench.pipeline.formats import (
     FCD_XML,
     PARQUET,
     SUMO_FORMATS,
-    CountingReader,
     LimitExceeded,
     ReadLimits,
     SourceSpec,
+    fcd_records,
     too_large,
+    too_many_columns,
+    too_many_rows,
 )
 
 #: Contract columns holding numbers; CSV parses them straight to float64 (lanes too, so that a
@@ -187,9 +190,29 @@ def _parse(block: bytes, names: list[str], spec: SourceSpec, bad_rows: RowProble
     )
 
 
+def _check_utf8(block: bytes, first_row: int, names: list[str], spec: SourceSpec) -> None:
+    """Error path only: name the row and column of the first byte of ``block`` that is not UTF-8.
+
+    Raises:
+        TrajectoryError: the block is not UTF-8 text (pyarrow only says which column).
+    """
+    try:
+        block.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line_start = block.rfind(b"\n", 0, exc.start) + 1
+        field = block.count(spec.delimiter.encode(), line_start, exc.start)
+        column = names[field] if field < len(names) else None
+        row = first_row + block.count(b"\n", 0, exc.start)
+        # Row and column go into the words: the problem stays "<file>: ..." like other decoding errors.
+        where = f"row {row}" + (f", column {column!r}" if column else "")
+        message = f"not UTF-8 text in {where}: byte 0x{block[exc.start]:02x} at offset {exc.start - line_start} of the row"
+        raise TrajectoryError(f"{spec.path.name}: {message}", [Problem(message, spec.path.name)]) from None
+
+
 def _csv_chunks(spec: SourceSpec, bad_rows: RowProblems) -> Iterator[RawChunk]:
     names: list[str] | None = None
     next_row = 1
+    lines = 0  # lines after the header, blank ones included: a bomb of blank lines has no rows
     for block in _lines(spec):
         if names is None:
             block = block.removeprefix(b"\xef\xbb\xbf")
@@ -201,6 +224,12 @@ def _csv_chunks(spec: SourceSpec, bad_rows: RowProblems) -> Iterator[RawChunk]:
             # pyarrow parses the header too, so quoting rules match the data's.
             names = pcsv.read_csv(pa.BufferReader(header), parse_options=pcsv.ParseOptions(
                 delimiter=spec.delimiter)).column_names
+            if len(names) > spec.limits.max_columns:
+                raise too_many_columns(spec.path.name, len(names), spec.limits, names[spec.limits.max_columns])
+        lines += block.count(b"\n")
+        if lines > spec.limits.max_rows + 1:  # + 1: a last line without its newline
+            raise LimitExceeded(spec.path.name, f"has more than max_rows = {spec.limits.max_rows} lines after the "
+                                                "header (data rows, blank lines included)")
         if not block.strip():
             continue
         bad_rows.start_block(next_row)
@@ -210,7 +239,11 @@ def _csv_chunks(spec: SourceSpec, bad_rows: RowProblems) -> Iterator[RawChunk]:
             # Error path only: a text in a numeric column. Read the block as text, so that
             # validation names each such value's row and column.
             bad_rows.start_block(next_row)
-            table = _parse(block, names, spec, bad_rows, threads=True, typed=False)
+            try:
+                table = _parse(block, names, spec, bad_rows, threads=True, typed=False)
+            except pa.ArrowInvalid:
+                _check_utf8(block, next_row, names, spec)
+                raise
         if bad_rows.unnumbered:
             # Error path only: parse the block again on one thread to learn the bad rows' numbers.
             bad_rows.start_block(next_row)
@@ -220,6 +253,8 @@ def _csv_chunks(spec: SourceSpec, bad_rows: RowProblems) -> Iterator[RawChunk]:
         for s in skipped:  # rows after a skipped one keep their own numbers
             rows[rows >= s] += 1
         next_row += table.num_rows + len(skipped)
+        if next_row - 1 > spec.limits.max_rows:
+            raise too_many_rows(spec.path.name, spec.limits)
         yield RawChunk(_renamed(table, spec), rows)
 
 
@@ -227,49 +262,65 @@ def _parquet_chunks(spec: SourceSpec) -> Iterator[RawChunk]:
     next_row = 1
     # pre_buffer would read every row group's bytes ahead: the whole file in memory.
     with pq.ParquetFile(spec.path, pre_buffer=False) as f:
+        if f.metadata.num_rows > spec.limits.max_rows:
+            raise too_many_rows(spec.path.name, spec.limits, f.metadata.num_rows)
         for batch in f.iter_batches(batch_size=CHUNK_ROWS, columns=list(spec.renames)):
             rows = np.arange(next_row, next_row + batch.num_rows, dtype=np.int64)
             next_row += batch.num_rows
+            if next_row - 1 > spec.limits.max_rows:  # more rows than the footer said
+                raise too_many_rows(spec.path.name, spec.limits)
             yield RawChunk(_renamed(pa.Table.from_batches([batch]), spec), rows)
 
 
 def _xml_chunks(spec: SourceSpec) -> Iterator[RawChunk]:
     names = list(spec.renames)
     attrs = [n.removeprefix("vehicle_") for n in names if n != "timestep_time"]
-    time_index = names.index("timestep_time")
-    columns: list[list[str | None]] = [[] for _ in names]
-    value_columns = [c for i, c in enumerate(columns) if i != time_index]
-    opener = gzip.open if spec.compression == "gzip" else open
-    next_row, time, root = 1, None, None
+    value_names = [n for n in names if n != "timestep_time"]
+    columns: dict[str, list[str | None]] = {name: [] for name in names}
+    times = columns["timestep_time"]
+    next_row = 1
 
-    def flush() -> RawChunk:
-        n = len(columns[0])
-        table = pa.table({spec.renames[name]: pa.array(col, pa.string()) for name, col in zip(names, columns, strict=True)})
-        for col in columns:
-            col.clear()
+    def take(n: int) -> RawChunk:
+        """The first ``n`` rows collected, as a chunk; the rest stay for the next one."""
+        nonlocal next_row
+        table = pa.table({spec.renames[name]: pa.array(col[:n], pa.string()) for name, col in columns.items()})
+        for col in columns.values():
+            del col[:n]
+        next_row += n
         return RawChunk(table, np.arange(next_row - n, next_row, dtype=np.int64))
 
-    with opener(spec.path, "rb") as f:
-        counted = CountingReader(f, spec.path.name, spec.limits)
-        for event, elem in ET.iterparse(counted, events=("start", "end")):
-            counted.mark()
-            if root is None:
-                root = elem
-            elif event == "start":
-                if elem.tag == "timestep":
-                    time = elem.get("time")
-            elif elem.tag == "vehicle":
-                get = elem.get
-                columns[time_index].append(time)
-                for col, attr in zip(value_columns, attrs, strict=True):
-                    col.append(get(attr))
-                next_row += 1
-                if len(columns[0]) >= CHUNK_ROWS:
-                    yield flush()
-            elif elem.tag == "timestep":
-                root.clear()  # drops the finished step and its vehicles
-    if columns[0]:
-        yield flush()
+    for records in fcd_records(spec.path, spec.compression, spec.limits):
+        times.extend(time for time, _ in records)
+        for name, attr in zip(value_names, attrs, strict=True):
+            columns[name].extend(a.get(attr) for _, a in records)
+        while len(times) >= CHUNK_ROWS:
+            yield take(CHUNK_ROWS)
+    if times:
+        yield take(len(times))
+
+
+def _vehicles_counted(chunks: Iterator[RawChunk], spec: SourceSpec) -> Iterator[RawChunk]:
+    """``chunks``, refused at the first one that brings the distinct ids past ``max_vehicles``.
+
+    Only each chunk's distinct ids go through Python (a real file has a few thousand in all).
+    """
+    limit = spec.limits.max_vehicles
+    seen: set[str] = set()
+    for chunk in chunks:
+        if "id" in chunk.table.column_names:
+            ids = chunk.table.column("id").combine_chunks()
+            if not pa.types.is_string(ids.type):
+                ids = ids.cast(pa.string())
+            distinct = pc.unique(ids).drop_null().to_pylist()  # in order of first appearance
+            new = [v for v in distinct if v not in seen]
+            if len(seen) + len(new) > limit:
+                culprit = new[limit - len(seen)]
+                row = int(chunk.rows[pc.index(ids, culprit).as_py()])
+                column = spec.source_names.get("id", "id")
+                raise LimitExceeded(spec.path.name, f"has more than max_vehicles = {limit} distinct vehicle ids "
+                                                    f"(vehicle {culprit!r} is one too many)", row, column)
+            seen.update(new)
+        yield chunk
 
 
 def iter_raw(spec: SourceSpec, bad_rows: RowProblems) -> Iterator[RawChunk]:
@@ -280,14 +331,16 @@ def iter_raw(spec: SourceSpec, bad_rows: RowProblems) -> Iterator[RawChunk]:
         bad_rows: receives CSV rows with the wrong number of fields (they are skipped).
 
     Raises:
-        LimitExceeded: the file breaks one of ``spec.limits``.
-        xml.etree.ElementTree.ParseError: malformed XML (the caller turns it into a problem).
+        LimitExceeded: the file breaks one of ``spec.limits`` (``max_vehicles`` counted here).
+        TrajectoryError: an XML root other than ``<fcd-export>``, or a DOCTYPE.
+        xml.parsers.expat.ExpatError: malformed XML (the caller turns it into a problem).
         pyarrow.ArrowInvalid: a CSV the parser cannot read at all.
         zlib.error, EOFError, OSError: damaged compression (``formats.DECODE_ERRORS``).
     """
     if spec.fmt == FCD_XML:
-        yield from _xml_chunks(spec)
+        chunks = _xml_chunks(spec)
     elif spec.fmt == PARQUET or (spec.fmt in SUMO_FORMATS and spec.fmt.endswith(PARQUET)):
-        yield from _parquet_chunks(spec)
+        chunks = _parquet_chunks(spec)
     else:
-        yield from _csv_chunks(spec, bad_rows)
+        chunks = _csv_chunks(spec, bad_rows)
+    yield from _vehicles_counted(chunks, spec)

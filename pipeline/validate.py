@@ -4,13 +4,15 @@ The checks (documented for submitters in ``docs/trajectory-format.md``):
 
 * required columns (``contract.REQUIRED``) present, and a value in every row;
 * numbers that parse (a text in a numeric column is a wrong type), are finite (no NaN/inf), and
-  a speed that is not negative; a lane that is a whole number >= 0;
+  a speed that is not negative and not above ``MAX_SPEED_M_S``; a lane that is a whole number >= 0;
 * time stamps on the 0.01 s grid (within 1e-6 s), never going backwards (the file is ordered
   by time), no vehicle twice at the same time;
 * one step: every difference between consecutive distinct time stamps is a whole number of
   steps, the step being the smallest difference (a gap is allowed only while the road is
   empty), and every vehicle's consecutive samples are exactly one step apart;
-* at least one data row.
+* at least one data row, and at least ``MIN_TIME_STEPS`` (2) distinct time stamps: a run of one
+  instant (one row, or a million vehicles at t = 0) has no step, no acceleration and no KPI
+  (reported for a file without other problems).
 
 Checks run chunk by chunk with a small carried state, so a file of any length is validated in
 bounded memory. Up to ``MAX_PROBLEMS`` problems are collected before giving up.
@@ -29,6 +31,12 @@ from wavebench.core.errors import Problem, TrajectoryError
 from wavebench.pipeline.formats import SUMO_LANE
 
 MAX_PROBLEMS = 50
+#: Fewest distinct time stamps a run may have: the step, accelerations and every KPI are
+#: differences in time, so a run of one instant measures nothing.
+MIN_TIME_STEPS = 2
+#: [m/s] fastest plausible speed (360 km/h): above any road vehicle's top speed, so a faster one is
+#: a unit mix-up (mm/s, km/h in a m/s column) or a corrupt value, which would skew every KPI.
+MAX_SPEED_M_S = 100.0
 #: Time stamps are handled as integer hundredths of a second from here on.
 TICKS_PER_S = 10**contract.TIME_DECIMALS
 #: A time stamp may be this far off the 0.01 s grid [s] (float noise from a simulator's sum).
@@ -219,6 +227,12 @@ class Validator:
                     negative = v < 0
                 if negative.any():
                     self._add_rows(negative, rows, lambda i, v=v: f"negative speed {v[i]} m/s", name)
+                with np.errstate(invalid="ignore"):
+                    fast = np.isfinite(v) & (v > MAX_SPEED_M_S)
+                if fast.any():
+                    self._add_rows(fast, rows, lambda i, v=v: (
+                        f"speed {v[i]:g} m/s is above MAX_SPEED_M_S = {MAX_SPEED_M_S:g} m/s (360 km/h): "
+                        "wrong unit or a corrupt value"), name)
             if name == "lane_id":
                 self._check_lanes(name, values, pa.types.is_integer(arr.type), rows)
             out[name] = values
@@ -282,11 +296,19 @@ class Validator:
                 samples.extend((int(rows[i]), ids[int(i)].as_py()) for i in idx)
 
     def finish(self) -> float | None:
-        """Checks that need the whole file; returns the step [s] (None for a single time stamp)."""
+        """Checks that need the whole file; returns the step [s] (None, and a problem, for a single
+        time stamp)."""
         if self.rows_seen == 0:
             self.add("the file has no data rows")
             return None
         if not self._tick_diffs:
+            # Rows were placed in time, all at one instant. Only said of an otherwise valid file:
+            # its other problems are the ones to fix first (and may be why one instant is left).
+            if self._last_tick is not None and not self.problems:
+                self.add(f"the trajectory has a single time step (t = {self._last_tick / TICKS_PER_S:g} s over "
+                         f"{self.rows_seen} row(s)); a run needs at least MIN_TIME_STEPS = {MIN_TIME_STEPS} "
+                         "time steps (the step, accelerations and every KPI are differences in time)",
+                         column="time_step")
             return None
         step = min(self._tick_diffs)
         for d, row in sorted(self._tick_diffs.items()):

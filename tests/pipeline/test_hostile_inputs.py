@@ -82,9 +82,12 @@ def test_the_last_line_without_a_newline_is_capped_too(tmp_path) -> None:
 def test_lines_at_the_cap_pass(tmp_path) -> None:
     # Why: the cap is "longer than", so a file of lines at exactly the cap is not rejected.
     path = tmp_path / "run.csv"
-    pad = b"0.0,human_0,0.0,1.0,"
-    path.write_bytes(b"time,id,x,speed,note\n" + pad + b"n" * (1024 - len(pad)) + b"\n")
-    assert convert_to_parquet(path, tmp_path / "out.parquet", limits=ReadLimits(max_line_bytes=1024)).rows == 1
+    lines = [b"time,id,x,speed,note"]
+    for t in (b"0.0", b"0.1"):  # two time steps: a run of one instant is rejected for that
+        pad = t + b",human_0,0.0,1.0,"
+        lines.append(pad + b"n" * (1024 - len(pad)))
+    path.write_bytes(b"\n".join(lines) + b"\n")
+    assert convert_to_parquet(path, tmp_path / "out.parquet", limits=ReadLimits(max_line_bytes=1024)).rows == 2
 
 
 def test_a_gzip_bomb_of_short_lines_stops_at_max_decompressed_bytes(tmp_path) -> None:
