@@ -107,7 +107,8 @@ class LocalQueue:
                     out.append(Message(leased["message_id"], leased["receipt"], leased["body"], leased["receive_count"]))
                 self._con.execute("COMMIT")
             except BaseException:
-                self._con.execute("ROLLBACK")
+                if self._con.in_transaction:  # SQLite may have rolled back already (a full disk)
+                    self._con.execute("ROLLBACK")
                 raise
         return out
 

@@ -11,16 +11,19 @@ and why ``reprocess`` needs no re-upload.
 
 from __future__ import annotations
 
+import contextlib
+import json
+import logging
 import threading
 import time
 from typing import BinaryIO
 
 import pyarrow as pa
 
-from wavebench.core.errors import Conflict, InvalidInput, NotFound, Problem
+from wavebench.core.errors import Conflict, InvalidInput, NotFound, Problem, WavebenchError
 from wavebench.core.scenarios import SCENARIOS
 from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
-from wavebench.pipeline import jobs, jobstate, keys
+from wavebench.pipeline import events, jobs, jobstate, keys
 from wavebench.pipeline import leaderboard as ranking
 from wavebench.pipeline.entries import rank_entries
 from wavebench.pipeline.factories import build_parts
@@ -29,8 +32,24 @@ from wavebench.pipeline.records import RunMetadata, RunRecord, new_run_id
 from wavebench.pipeline.reprocess import Target, reprocess_runs, select_targets, selection
 from wavebench.pipeline.runstate import SETTLED
 from wavebench.pipeline.settings import PipelineSettings
-from wavebench.pipeline.spool import Spool
+from wavebench.pipeline.spool import Pending, PendingUpload, Spool
+from wavebench.pipeline.store import StoreUnavailable, unreachable
 from wavebench.pipeline.worker import Worker
+
+log = logging.getLogger(__name__)
+
+#: [s] how often the consumer looks for uploads that never finished (:meth:`Pipeline.recover_uploads`).
+RECOVER_EVERY_S = 5.0
+
+
+def _refusal(exc: Exception, what: str) -> Exception:
+    """The error an upload is refused with: ``exc`` itself when it is the client's (a
+    :class:`WavebenchError`), else 503 naming the cause."""
+    if isinstance(exc, WavebenchError):
+        return exc
+    where = "reached" if unreachable(exc) else "used"
+    return StoreUnavailable(f"the run store could not be {where} ({type(exc).__name__}: {exc}); the upload was not "
+                            f"accepted and {what}: send it again later")
 
 
 class Pipeline:
@@ -46,8 +65,11 @@ class Pipeline:
         self.catalog = catalog
         self.deps = deps
         self.job_states = jobstate.JobStates(store)
+        self.pending = Pending(settings.data_dir / "pending")
         self._consumer = None
         self._consumer_lock = threading.Lock()
+        self._recovery_lock = threading.Lock()
+        self._last_recovery: float | None = None
 
     # --- submission -------------------------------------------------------------------------
 
@@ -86,8 +108,13 @@ class Pipeline:
         The spool holds the whole upload, already held to its limit while it was written, so an
         over-long or broken upload never gets here and stores nothing. metadata.json, the queued
         status and the trajectory object (the spool file itself) are written, in that order, and
-        the trajectory's ObjectCreated event queues the processing; a failure on the way removes
-        what was written. The caller still owns (and closes) the spool.
+        the trajectory's ObjectCreated event queues the processing. The run is accepted once this
+        returns: every accepted upload is kept until it is processed or rejected. A failure on
+        the way undoes what was written (as a deletion does: tombstone, raw objects, status,
+        catalog row), so nothing of a refused upload is listed; when the store is unreachable
+        even for that, the upload's pending entry (:class:`wavebench.pipeline.spool.Pending`)
+        stays and :meth:`recover_uploads` undoes it once the store answers. The caller still
+        owns (and closes) the spool.
 
         Args:
             spool: the upload, from :meth:`spool`.
@@ -95,22 +122,103 @@ class Pipeline:
 
         Raises:
             InvalidInput: the spool is empty.
+            StoreUnavailable: the store or the queue could not be reached or could not take the
+                upload (HTTP 503 with ``Retry-After``); the run was not accepted.
         """
         if spool.size == 0:
             raise InvalidInput("the uploaded trajectory is empty")
         spool.flush()
-        metadata = self.checked_metadata(spool, metadata)
+        try:
+            metadata = self.checked_metadata(spool, metadata)
+        except Exception as exc:
+            raise _refusal(exc, "nothing was stored") from exc
         run_id = new_run_id()
         layout = keys.RunKeys(metadata.scenario_id, run_id)
         traj_key = layout.trajectory(metadata.filename)
-        self.store.put_bytes(layout.metadata, metadata.model_dump_json(indent=2).encode())
+        entry = self.pending.begin(run_id=run_id, scenario_id=metadata.scenario_id, metadata_key=layout.metadata,
+                                   trajectory_key=traj_key, step="metadata")
         try:
+            self.store.put_bytes(layout.metadata, metadata.model_dump_json(indent=2).encode())
             record = self.deps.states.write_queued(run_id, metadata)
+            entry.note(step="trajectory")  # from here on its event may be out: undo with a tombstone
             self.store.put_file(traj_key, spool.path)
-        except BaseException:
-            self.deps.states.purge(layout)
+        except BaseException as exc:
+            entry.note(state="failed")
+            undone = self._undo_upload(entry)
+            if isinstance(exc, Exception):
+                raise _refusal(exc, "nothing of it is kept" if undone else
+                               "what was stored of it will be removed when the store answers again") from exc
             raise
+        entry.finish()
         return record
+
+    def recover_uploads(self, *, every_s: float = 0.0) -> list[str]:
+        """Finish or undo the uploads whose storing never finished (:class:`wavebench.pipeline.spool.Pending`).
+
+        An upload whose process was killed after all its objects were stored is kept (it may
+        have been answered) and, on the embedded store, its trajectory's event sent again (the
+        kill may have come before it); the handler leaves a run it already processed alone.
+        Every other one (killed half-way, or refused with 503 while the store was unreachable)
+        is undone. Runs when the consumer starts and then from its loop.
+
+        Args:
+            every_s: [s] do nothing when the last recovery was less than this long ago.
+
+        Returns:
+            Ids of the runs undone.
+        """
+        with self._recovery_lock:
+            now = time.monotonic()
+            if self._last_recovery is not None and now - self._last_recovery < every_s:
+                return []
+            self._last_recovery = now
+            undone = []
+            for entry in self.pending.abandoned():
+                doc = entry.doc
+                try:
+                    if doc.get("state") == "storing" and self._stored_whole(doc):
+                        self._requeue(doc["trajectory_key"])
+                        log.info("upload of run %s was stored whole before its process ended: kept", doc["run_id"])
+                        entry.finish()
+                        continue
+                except Exception as exc:
+                    log.warning("upload of run %s: cannot look at it now (%s: %s)", doc["run_id"], type(exc).__name__,
+                                exc)
+                    entry.release()
+                    continue
+                if self._undo_upload(entry):
+                    log.info("upload of run %s never finished: undone", doc["run_id"])
+                    undone.append(doc["run_id"])
+            return undone
+
+    def _stored_whole(self, doc: dict) -> bool:
+        return (self.store.exists(doc["trajectory_key"]) and self.store.exists(doc["metadata_key"])
+                and self.deps.states.current(doc["run_id"]) is not None)
+
+    def _requeue(self, trajectory_key: str) -> None:
+        if self.store.remote:
+            return  # the bucket's own notification sent the event when the object was stored
+        info = self.store.head(trajectory_key)
+        if info is not None:
+            self.queue.send(json.dumps(events.object_created(self.store.bucket, trajectory_key, info.size,
+                                                             info.etag or "", region=self.settings.region)))
+
+    def _undo_upload(self, entry: PendingUpload) -> bool:
+        """Remove what an upload stored, as a deletion does; False (the entry kept) when the
+        store cannot be reached. Its catalog row goes at once, so it is not listed meanwhile."""
+        doc = entry.doc
+        layout = keys.RunKeys(doc["scenario_id"], doc["run_id"])
+        try:
+            self.deps.states.delete(layout, in_flight=doc.get("step") == "trajectory")
+        except Exception as exc:
+            log.warning("cannot undo the upload of run %s now (%s: %s); will try again", layout.run_id,
+                        type(exc).__name__, exc)
+            with contextlib.suppress(Exception):
+                self.catalog.delete(layout.run_id)
+            entry.release()
+            return False
+        entry.finish()
+        return True
 
     def checked_metadata(self, spool: Spool, metadata: RunMetadata) -> RunMetadata:
         """``metadata`` with the file's provenance applied, refused if it contradicts the file or
@@ -355,8 +463,11 @@ class Pipeline:
 
         with self._consumer_lock:
             if self._consumer is None:
+                with contextlib.suppress(Exception):  # the store may be away: the loop tries again
+                    self.recover_uploads()
                 self.queue_stale()
-                self._consumer = Worker(self.queue, self.deps, self.settings)
+                self._consumer = Worker(self.queue, self.deps, self.settings,
+                                        housekeeping=lambda: self.recover_uploads(every_s=RECOVER_EVERY_S))
                 self._consumer.start()
 
     def stop_consumer(self, timeout_s: float = 30.0) -> None:

@@ -7,6 +7,7 @@ so the embedded default drives the same handler as S3 → SQS.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import io
 import os
@@ -21,10 +22,37 @@ from typing import Protocol
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from wavebench.core.errors import NotFound
+from wavebench.core.errors import NotFound, Unavailable
 from wavebench.pipeline import events
 
 _CHUNK = 1 << 20  # [bytes]
+
+#: [s] when a client refused with :class:`StoreUnavailable` is told to try again (``Retry-After``).
+RETRY_AFTER_S = 5.0
+
+#: botocore's errors of an endpoint that cannot be reached or stopped answering.
+_UNREACHABLE = {"EndpointConnectionError", "ConnectionClosedError", "ConnectTimeoutError", "ReadTimeoutError",
+                "HTTPClientError", "ProxyConnectionError"}
+
+
+class StoreUnavailable(Unavailable):
+    """The object store or the queue cannot be reached, or cannot take a write now (HTTP 503).
+
+    Not the client's fault and not lasting: ``retry_after_s`` [s] says when to try again.
+    """
+
+    def __init__(self, message: str, retry_after_s: float = RETRY_AFTER_S) -> None:
+        super().__init__(message, retry_after_s)
+
+
+def unreachable(exc: BaseException) -> bool:
+    """Whether ``exc`` says an endpoint (store, queue) is unreachable or cannot take a write now:
+    a refused, reset or timed-out connection (botocore's or the socket's), or a full disk."""
+    if isinstance(exc, StoreUnavailable | ConnectionError | TimeoutError):
+        return True
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return True
+    return any(c.__module__.startswith("botocore") and c.__name__ in _UNREACHABLE for c in type(exc).__mro__)
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,8 @@
 Every error leaves the app as ``{"error": {"code", "message", "problems": [...]}}``
 (:meth:`wavebench.core.errors.WavebenchError.to_dict`) with the error's HTTP status: our own errors,
 FastAPI's request validation errors, unknown routes and unexpected exceptions alike. A browser
-asking for an HTML page gets the same message rendered as a page.
+asking for an HTML page gets the same message rendered as a page. An error with ``retry_after_s``
+(429, and 503 when the store or queue cannot be reached) carries ``Retry-After``.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from wavebench.core.errors import InvalidInput, Problem, WavebenchError
+from wavebench.pipeline.store import StoreUnavailable, unreachable
 from wavebench.web.paths import API_ROOT
 
 log = logging.getLogger(__name__)
@@ -57,12 +59,12 @@ def _wants_html(request: Request) -> bool:
 
 def render(request: Request, error: WavebenchError) -> Response:
     """The error as JSON, or as an HTML page when a browser asked for a page."""
+    headers = {"Retry-After": str(max(1, math.ceil(error.retry_after_s)))} if hasattr(error, "retry_after_s") else None
     if _wants_html(request):
         templates = request.app.state.templates
         return templates.TemplateResponse(request, "error.html",
                                           {"status": error.status, "message": error.message, "json_url": None},
-                                          status_code=error.status)
-    headers = {"Retry-After": str(max(1, math.ceil(error.retry_after_s)))} if hasattr(error, "retry_after_s") else None
+                                          status_code=error.status, headers=headers)
     return JSONResponse(error.to_dict(), status_code=error.status, headers=headers)
 
 
@@ -88,5 +90,10 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> Response:
+        if unreachable(exc):  # the store or queue is away: a 503 the client may retry, not a bug
+            log.warning("%s %s: the store is unreachable: %s: %s", request.method, request.url.path,
+                        type(exc).__name__, exc)
+            return render(request, StoreUnavailable(f"the run store could not be reached ({type(exc).__name__}); "
+                                                    "try again later"))
         log.exception("unhandled error on %s %s", request.method, request.url.path)
         return render(request, WavebenchError(f"internal error ({type(exc).__name__})"))
