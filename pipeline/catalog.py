@@ -112,8 +112,14 @@ class Catalog:
                     self._con.execute(self._sql[name], params)
                 self._con.execute("COMMIT")
             except BaseException:
-                self._con.execute("ROLLBACK")
+                self._rollback()
                 raise
+
+    def _rollback(self) -> None:
+        """Undo the open transaction, if SQLite has not already (it rolls back by itself on, e.g., a
+        full disk, and a second ROLLBACK would hide that error behind "no transaction is active")."""
+        if self._con.in_transaction:
+            self._con.execute("ROLLBACK")
 
     def _begin(self) -> None:
         """``BEGIN IMMEDIATE`` on the writer (its lock held), or Unavailable after ``write_timeout_s``."""
@@ -155,7 +161,7 @@ class Catalog:
                             "row": json.dumps(stored_row(row))})
                 self._con.execute("COMMIT")
             except BaseException:
-                self._con.execute("ROLLBACK")
+                self._rollback()
                 raise
 
     def _record(self, row) -> Any:
@@ -288,7 +294,7 @@ class Catalog:
                             self._con.execute(statement)
                     self._con.execute("COMMIT")
                 except BaseException:
-                    self._con.execute("ROLLBACK")
+                    self._rollback()
                     raise
             finally:
                 self._con.execute("DETACH DATABASE fresh")

@@ -36,6 +36,7 @@ from wavebench.pipeline.kpi_columns import rows_to_table, run_kpis_row
 from wavebench.pipeline.provenance import FROM_RECORD, read_record, resolve, scenario_fit
 from wavebench.pipeline.records import RunMetadata
 from wavebench.pipeline.reproduce import reproduce_run
+from wavebench.pipeline.runstate import with_submission_time
 from wavebench.pipeline.trajectories import write_trajectory_energy
 
 log = logging.getLogger(__name__)
@@ -270,6 +271,7 @@ def _read_metadata(deps: Deps, layout: keys.RunKeys, scenario_id: str):
                                                             file=keys.METADATA_NAME)]
     if not isinstance(raw, dict):
         return {"scenario_id": scenario_id}, None, [Problem("metadata must be a JSON object", file=keys.METADATA_NAME)]
+    raw = with_submission_time(deps.store, layout.metadata, raw)  # written straight into the bucket?
     try:
         metadata = RunMetadata.model_validate(raw)
     except ValidationError as exc:
@@ -279,6 +281,36 @@ def _read_metadata(deps: Deps, layout: keys.RunKeys, scenario_id: str):
         return raw, None, [Problem(f"scenario_id {metadata.scenario_id!r} differs from the key's scenario "
                                    f"{scenario_id!r}", file=keys.METADATA_NAME, column="scenario_id")]
     return metadata.model_dump(mode="json"), metadata, []
+
+
+def _remove_quietly(store, keys_written: list[str]) -> None:
+    """Delete what a failed result write left (best effort: the store may be what failed)."""
+    for key in keys_written:
+        try:
+            store.delete(key)
+        except Exception as exc:
+            log.warning("could not remove the partial result %s: %s", key, exc)
+
+
+def measures_nothing(con, parquet: str, summary: dict, filename: str) -> Problem | None:
+    """Why a run cannot be ranked although its file is sound: no vehicle is counted for fuel
+    economy (none in the measured domain within the measured time, or none there long enough),
+    so every fuel-economy KPI is null. None when some vehicle is counted.
+
+    The problem names the scenario's window (warm-up, horizon and domain) and what the file covers,
+    e.g. a ring run of 300 s, which is the ring's warm-up.
+    """
+    if summary.get("vehicles_counted"):
+        return None
+    w = summary["window"]
+    t0, t1, x0, x1 = con.execute("SELECT min(time_step), max(time_step), min(x), max(x) "
+                                 "FROM read_parquet(?)", [parquet]).fetchone()
+    return Problem(f"{filename}: the run measures nothing: no vehicle is counted for fuel economy. Its scenario "
+                   f"measures after a warm-up of {w['warmup_s']:g} s for a horizon of "
+                   f"{w['t_max_s'] - w['warmup_s']:g} s (t in [{w['warmup_s']:g}, {w['t_max_s']:g}] s) "
+                   f"over x in [{w['x_min_m']:g}, {w['x_max_m']:g}] m; the file covers t in [{t0 + 0.0:g}, {t1:g}] s "
+                   f"and x in [{x0:g}, {x1:g}] m. Simulate past the warm-up (the default duration is warm-up "
+                   f"plus horizon)", file=filename, column="time_step")
 
 
 def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, metadata_raw: dict,
@@ -300,6 +332,9 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
             if misfit:
                 raise TrajectoryError(f"{metadata.filename}: the trajectory does not fit scenario {scenario.id}", misfit)
             result = deps.compute(parquet, scenario, con=con)
+            nothing = measures_nothing(con, str(parquet), result.summary, metadata.filename)
+            if nothing:
+                raise TrajectoryError(nothing.message, [nothing])
             per_sample = Path(tmp, "trajectories.parquet")
             write_trajectory_energy(con, per_sample)
         finally:
@@ -311,11 +346,18 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
         if deps.states.deleted(layout.run_id):  # deleted while we computed: write nothing
             return "deleted"
         # Tables first, summary last, status after: readers only look once the status says done.
-        deps.store.put_file(layout.result(keys.TRAJECTORIES, ev, qv), per_sample)
-        for name, table in tables.items():
-            deps.store.write_parquet(layout.result(name, ev, qv), table)
-        deps.store.put_bytes(layout.result(keys.SUMMARY, ev, qv, ext="json"),
-                             json.dumps(result.summary, indent=1, default=float).encode())
+        written: list[str] = []
+        try:
+            written.append(layout.result(keys.TRAJECTORIES, ev, qv))
+            deps.store.put_file(written[-1], per_sample)
+            for name, table in tables.items():
+                written.append(layout.result(name, ev, qv))
+                deps.store.write_parquet(written[-1], table)
+            written.append(layout.result(keys.SUMMARY, ev, qv, ext="json"))
+            deps.store.put_bytes(written[-1], json.dumps(result.summary, indent=1, default=float).encode())
+        except BaseException:  # e.g. a full disk or a cut connection half-way: leave no partial results
+            _remove_quietly(deps.store, written)
+            raise
     deps.states.done(doc, metadata_raw, summary=result.summary, kpi_rows=rows, energy_version=ev,
                      query_version=qv, tables=[keys.TRAJECTORIES, *tables],
                      reproduction=reproduce.pending() if deps.reproduce else reproduce.turned_off())

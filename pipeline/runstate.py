@@ -72,6 +72,18 @@ def _json_object(key: str, data: bytes) -> dict:
     return doc
 
 
+def with_submission_time(store, key: str, metadata: dict) -> dict:
+    """``metadata`` (a raw metadata.json document at ``key``) with a ``submitted_at``: its own, or
+    for a run written straight into the bucket without one, the time the object landed there
+    (the same on every read, in every process)."""
+    if "submitted_at" in metadata:
+        return metadata
+    info = next((o for o in store.list(key) if o.key == key), None)
+    if info is None or info.modified is None:
+        return metadata
+    return {**metadata, "submitted_at": datetime.fromtimestamp(info.modified, UTC).isoformat()}
+
+
 def parse_status(run_id: str, data: bytes) -> dict:
     """A status object's document, checked for the fields everything else relies on.
 
@@ -263,6 +275,7 @@ class RunStates:
             metadata = _json_object(layout.metadata, self.store.get_bytes(layout.metadata))
         except NotFound:
             return False  # a run being deleted
+        metadata = with_submission_time(self.store, layout.metadata, metadata)
         summary, rows = None, []
         if doc["status"] == "done":
             ev, qv = doc.get("energy_version"), doc.get("query_version")

@@ -107,7 +107,10 @@ def create_router() -> APIRouter:
     @api.post(
         "/runs", status_code=202, tags=["runs"], response_model=Accepted,
         responses={**_AUTH, 403: {"model": ErrorResponse, "description": "a baseline needs an admin token"},
-                   413: {"model": ErrorResponse, "description": "the file is over the size limit"}},
+                   413: {"model": ErrorResponse, "description": "the file is over the size limit"},
+                   429: {"model": ErrorResponse, "description": "over the write rate limit: see Retry-After"},
+                   503: {"model": ErrorResponse, "description": "the store, queue or catalog cannot take the upload "
+                                                                "now; nothing was kept: retry after Retry-After"}},
         summary="Upload a trajectory with its metadata",
         description=(
             "Either `multipart/form-data` with a `file` part and metadata fields (`scenario_id`, "
