@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import multiprocessing
 import os
 import shutil
 import subprocess
@@ -50,6 +51,8 @@ from wavebench.energy.distributions import DISTRIBUTIONS  # noqa: E402
 from wavebench.web.auth import TokenStore  # noqa: E402
 
 P99_GOAL_MS = 100.0
+#: [ms] each reading client's pause between an answer and its next request (``--think-ms``).
+THINK_MS = 200
 
 _MIX = """
 paths = {%s}
@@ -57,6 +60,9 @@ i = 0
 request = function()
   i = i + 1
   return wrk.format("GET", paths[(i %% #paths) + 1], {["Accept-Encoding"] = "gzip"})
+end
+delay = function()
+  return %d
 end
 """
 
@@ -85,40 +91,57 @@ def start_server(data_dir: Path, workers: int = 1) -> tuple[subprocess.Popen, st
     raise SystemExit("server did not answer within 60 s")
 
 
+def _probe_loop(url: str, paths: list[str], every_s: float, stop, started, conn) -> None:
+    """The probe's process: read until ``stop`` is set, then send back (samples, errors)."""
+    samples: list[tuple[float, float]] = []
+    errors: list[str] = []
+    with httpx.Client(base_url=url, timeout=30, headers={"Accept-Encoding": "gzip"}) as c:
+        c.get(paths[0])
+        t0 = time.monotonic()
+        started.set()
+        k = 0
+        while not stop.is_set():
+            path = paths[k % len(paths)]
+            k += 1
+            t = time.monotonic()
+            try:
+                status = c.get(path).status_code
+            except httpx.HTTPError as exc:
+                status = repr(exc)
+            samples.append((t - t0, (time.monotonic() - t) * 1e3))
+            if status not in (200, 304):
+                errors.append(f"{path}: {status}")
+            stop.wait(every_s)
+    conn.send((samples, errors))
+    conn.close()
+
+
 class Probe:
-    """One more reader, on its own keep-alive connection, reading the mix every ``every_s``
-    seconds and keeping (time, latency) of each read: the percentiles per slice of time that
-    one long ``wrk`` run cannot give. A failed read fails the benchmark."""
+    """One more reader, in a process of its own (so that the uploading clients' threads do not
+    delay it), on its own keep-alive connection, reading the mix every ``every_s`` seconds and
+    keeping (time, latency) of each read: the percentiles per slice of time that one long ``wrk``
+    run cannot give. A failed read fails the benchmark."""
 
     def __init__(self, url: str, paths: list[str], every_s: float = 0.01) -> None:
-        self.url, self.paths, self.every_s = url, paths, every_s
+        ctx = multiprocessing.get_context("spawn")
         self.samples: list[tuple[float, float]] = []
         self.errors: list[str] = []
-        self.started = threading.Event()
-        self._stop = threading.Event()
-        self.t0 = 0.0
+        self.started = ctx.Event()
+        self._stop = ctx.Event()
+        self._results, sender = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_probe_loop, args=(url, paths, every_s, self._stop, self.started, sender),
+                                 daemon=True)
 
     def run(self) -> None:
-        with httpx.Client(base_url=self.url, timeout=30, headers={"Accept-Encoding": "gzip"}) as c:
-            c.get(self.paths[0])
-            self.t0 = time.monotonic()
-            self.started.set()
-            k = 0
-            while not self._stop.is_set():
-                path = self.paths[k % len(self.paths)]
-                k += 1
-                t = time.monotonic()
-                try:
-                    status = c.get(path).status_code
-                except httpx.HTTPError as exc:
-                    status = repr(exc)
-                self.samples.append((t - self.t0, (time.monotonic() - t) * 1e3))
-                if status not in (200, 304):
-                    self.errors.append(f"{path}: {status}")
-                self._stop.wait(self.every_s)
+        self._proc.start()
 
     def stop(self) -> None:
         self._stop.set()
+        if self._results.poll(60):
+            self.samples, self.errors = self._results.recv()
+        else:
+            self.errors.append("the probe sent nothing back")
+        self._proc.join(30)
 
     def _within(self, a: float, b: float) -> list[float]:
         return sorted(ms for t, ms in self.samples if a <= t < b)
@@ -131,21 +154,20 @@ class Probe:
         return ms[min(len(ms) - 1, int(0.99 * len(ms)))] if ms else float("nan")
 
 
-def wrk_mix(url: str, paths: list[str], connections: int, seconds: int, script: Path, probe: Probe) -> Load:
+def wrk_mix(url: str, paths: list[str], connections: int, seconds: int, script: Path, probe: Probe,
+            think_ms: int = THINK_MS) -> Load:
     """One ``wrk`` run of ``seconds`` over the mix, with ``probe`` reading beside it meanwhile."""
     exe = shutil.which("wrk")
     if exe is None:
         raise SystemExit("wrk is not installed: run `make system` (or apt-get install -y wrk)")
-    script.write_text(_MIX % ", ".join(f'"{p}"' for p in paths))
+    script.write_text(_MIX % (", ".join(f'"{p}"' for p in paths), think_ms))
     wrk = subprocess.Popen([exe, "-t1", f"-c{connections}", f"-d{seconds}s", "--latency", "--timeout", "10s",
                             "-s", str(script), url], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    prober = threading.Thread(target=probe.run)
-    prober.start()
+    probe.run()
     try:
         out, err = wrk.communicate(timeout=seconds + 60)
     finally:
         probe.stop()
-        prober.join(60)
     if probe.errors:
         raise SystemExit(f"the probe saw failed reads: {probe.errors[:5]}")
     done = subprocess.CompletedProcess(wrk.args, wrk.returncode, out, err)
@@ -157,8 +179,10 @@ def wrk_mix(url: str, paths: list[str], connections: int, seconds: int, script: 
 class Uploaders:
     """``n`` clients, each uploading a run, waiting until it is processed, and uploading the next."""
 
-    def __init__(self, url: str, token: str, files: list[Path], until: float, settle_s: float) -> None:
+    def __init__(self, url: str, token: str, files: list[Path], until: float, settle_s: float,
+                 multipart: bool = False) -> None:
         self.url, self.token, self.files, self.until, self.settle_s = url, token, files, until, settle_s
+        self.multipart = multipart
         self.accepted: list[str] = []
         self.refused: list[str] = []
         self.upload_s: list[float] = []
@@ -172,9 +196,13 @@ class Uploaders:
                 with self._lock:
                     seed = next(self._seed)
                 t0 = time.perf_counter()
-                r = c.post("/api/v1/runs", files={"file": (path.name, path.read_bytes())},
-                           data={"scenario_id": SCENARIO, "controller": "follower_stopper", "seed": str(seed),
-                                 "params": '{"v_des": %.2f}' % (4 + (k % 7) * 0.5), "penetration": "0.05"})
+                fields = {"scenario_id": SCENARIO, "controller": "follower_stopper", "seed": str(seed),
+                          "params": '{"v_des": %.2f}' % (4 + (k % 7) * 0.5), "penetration": "0.05"}
+                if self.multipart:  # as a browser's form sends it
+                    r = c.post("/api/v1/runs", files={"file": (path.name, path.read_bytes())}, data=fields)
+                else:  # as `wavebench submit` sends it: the file as the body
+                    r = c.post("/api/v1/runs", params={**fields, "filename": path.name}, content=path.read_bytes(),
+                               headers={"Content-Type": "application/octet-stream"})
                 with self._lock:
                     self.upload_s.append(time.perf_counter() - t0)
                     (self.accepted if r.status_code == 202 else self.refused).append(
@@ -186,7 +214,7 @@ class Uploaders:
                 while time.monotonic() < deadline:  # bounded: then the next upload
                     if c.get(f"/api/v1/runs/{run_id}").json()["status"] in ("done", "rejected", "failed"):
                         break
-                    time.sleep(0.25)
+                    time.sleep(0.5)  # as `wavebench submit --wait` polls
 
     def run(self, n: int) -> concurrent.futures.Future:
         pool = concurrent.futures.ThreadPoolExecutor(n)
@@ -225,6 +253,11 @@ def main() -> None:
     parser.add_argument("--duration", type=int, default=60, help="[s] length of the burst")
     parser.add_argument("--slice", type=int, default=5, help="[s] length of one measured slice")
     parser.add_argument("--quiet", type=int, default=10, help="[s] baseline reads with no upload")
+    parser.add_argument("--multipart", action="store_true",
+                        help="upload as a browser's form does (multipart) instead of as `wavebench submit` does")
+    parser.add_argument("--think-ms", type=int, default=THINK_MS,
+                        help="[ms] each reader's pause between an answer and its next request (0: as fast as "
+                             "the server answers, which measures its queue, not its latency)")
     parser.add_argument("--workers", type=int, default=1,
                         help="wavebench serve --workers N (N > 1: the consumer runs beside the server processes)")
     parser.add_argument("--all-reads", action="store_true",
@@ -249,18 +282,19 @@ def main() -> None:
                 httpx.get(url + p, timeout=60).raise_for_status()
             script = Path(tmp) / "mix.lua"
             quiet_probe = Probe(url, paths)
-            quiet = wrk_mix(url, paths, args.clients, args.quiet, script, probe=quiet_probe)
+            quiet = wrk_mix(url, paths, args.clients, args.quiet, script, probe=quiet_probe,
+                            think_ms=args.think_ms)
             print(f"quiet: {args.clients} clients, p50 {quiet.p50_ms:.2f} ms, p99 {quiet.p99_ms:.2f} ms, "
                   f"{quiet.rate:.0f} req/s; probe p99 {quiet_probe.p99(0, 1e9):.2f} ms")
 
             probe = Probe(url, paths)
             box: list[Load] = []
             reads = threading.Thread(target=lambda: box.append(
-                wrk_mix(url, paths, args.clients, args.duration, script, probe=probe)))
+                wrk_mix(url, paths, args.clients, args.duration, script, probe=probe, think_ms=args.think_ms)))
             reads.start()
             assert probe.started.wait(60), "wrk did not start"
             start = time.monotonic()
-            uploaders = Uploaders(url, token, files, start + args.duration - 2, args.settle)
+            uploaders = Uploaders(url, token, files, start + args.duration - 2, args.settle, args.multipart)
             futures = uploaders.run(args.uploads)
             reads.join(args.duration + 120)
             burst = box[0]

@@ -84,6 +84,7 @@ class Catalog:
         self._revision_con = _reader(self.path, REVISION_TIMEOUT_S)
         self._revision_lock = threading.Lock()
         self._last_revision: int | None = None
+        self._rankings: dict[str, int] = {}  # ranking revision per scenario, read at _last_revision
 
     def _reader(self) -> sqlite3.Connection:
         con = getattr(self._local, "con", None)
@@ -249,6 +250,28 @@ class Catalog:
                 if not _busy(exc) or self._last_revision is None:
                     raise Unavailable(f"the catalog ({self.path.name}) cannot be read: {exc}") from None
             return self._last_revision
+
+    def ranking_revision(self, scenario_id: str) -> int:
+        """A token that changes whenever what a scenario's leaderboard ranks changes (its done
+        runs, their KPI rows and versions, its baseline), and not when a run is queued, processing
+        or rejected (a few microseconds; the counter is read again only after a commit).
+
+        While the database cannot be read, the last token read (see :meth:`revision`).
+        """
+        with self._revision_lock:
+            try:
+                version = self._revision_con.execute(self._sql["data_version"]).fetchone()[0]
+                if version != self._last_revision:
+                    self._rankings.clear()
+                    self._last_revision = version
+                if scenario_id not in self._rankings:
+                    row = self._revision_con.execute(self._sql["ranking_revision"],
+                                                     {"scenario_id": scenario_id}).fetchone()
+                    self._rankings[scenario_id] = row[0] if row else 0
+            except sqlite3.OperationalError as exc:
+                if not _busy(exc) or scenario_id not in self._rankings:
+                    raise Unavailable(f"the catalog ({self.path.name}) cannot be read: {exc}") from None
+            return self._rankings[scenario_id]
 
     def baseline_of(self, scenario_id: str) -> str | None:
         rows = self._exec("get_baseline", {"scenario_id": scenario_id})

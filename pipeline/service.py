@@ -323,14 +323,16 @@ class Pipeline:
             for sid, s in SCENARIOS.items()
         ]
 
-    def revision(self) -> int:
-        """A token that changes whenever any run, KPI row or baseline changes.
+    def revision(self, scenario_id: str | None = None) -> int:
+        """A token that changes whenever any run, KPI row or baseline changes; with
+        ``scenario_id``, whenever what that scenario's leaderboard ranks changes
+        (:meth:`wavebench.pipeline.catalog.Catalog.ranking_revision`).
 
         Cheap for a local store (no store access, microseconds); a remote store is synchronised
         into the catalog first, as every read does.
         """
         self.deps.states.sync_all()
-        return self.catalog.revision()
+        return self.catalog.revision() if scenario_id is None else self.catalog.ranking_revision(scenario_id)
 
     # --- changes ----------------------------------------------------------------------------
 
@@ -455,20 +457,27 @@ class Pipeline:
                       self.deps.job_delay_s)
         return [r.run_id for r in stale]
 
-    def start_consumer(self) -> None:
-        """Start a background thread that consumes the queue with the handler (idempotent).
+    def _server_consumer(self) -> Worker:
+        """The consumer of a server: stale runs queued for re-processing first
+        (:meth:`queue_stale`), unfinished uploads recovered at start and as it goes."""
+        with contextlib.suppress(Exception):  # the store may be away: the loop tries again
+            self.recover_uploads()
+        self.queue_stale()
+        return Worker(self.queue, self.deps, self.settings,
+                      housekeeping=lambda: self.recover_uploads(every_s=RECOVER_EVERY_S))
 
-        Stale runs are queued for re-processing first (:meth:`queue_stale`).
-        """
+    def start_consumer(self) -> None:
+        """Start a background thread that consumes the queue with the handler (idempotent)."""
 
         with self._consumer_lock:
             if self._consumer is None:
-                with contextlib.suppress(Exception):  # the store may be away: the loop tries again
-                    self.recover_uploads()
-                self.queue_stale()
-                self._consumer = Worker(self.queue, self.deps, self.settings,
-                                        housekeeping=lambda: self.recover_uploads(every_s=RECOVER_EVERY_S))
+                self._consumer = self._server_consumer()
                 self._consumer.start()
+
+    def consume(self, *, once: bool = False, max_messages: int | None = None, threads: int | None = None) -> int:
+        """Consume the queue in this thread as a server's consumer would (``wavebench serve`` runs
+        this in a process of its own); returns the number of messages handled."""
+        return self._server_consumer().run(once=once, max_messages=max_messages, threads=threads)
 
     def stop_consumer(self, timeout_s: float = 30.0) -> None:
         """Stop the background consumer, waiting at most ``timeout_s`` [s] for the current message."""

@@ -6,7 +6,8 @@ longer than ``lease_s``: another consumer takes them up then. Each message is de
 it is handled, so a consumer killed half-way through a batch gives back only what it had not
 finished.
 
-Runs as a thread inside the web app (embedded default), as ``wavebench worker`` in its own
+Runs as ``serve``'s consumer process (``wavebench worker --server-consumer``), as a thread of an
+app made with ``run_consumer`` (an app served in-process), as ``wavebench worker`` in its own
 process, or not at all on AWS (Lambda's SQS event source does this job there). A message the
 handler fails on is left on the queue and shown again after a backoff that doubles with every
 receive (``retry_delay_s``, ``2 × retry_delay_s``, ... up to the setting ``max_backoff_s``); the queue

@@ -76,9 +76,9 @@ def create_router() -> APIRouter:
         # synchronised first (store listings) and misses render (~0.3 s), both in a thread.
         key = _leaderboard_key(scenario_id, distribution)
         if pipeline.store.remote:
-            revision = await run_in_threadpool(views.revision, pipeline)
+            revision = await run_in_threadpool(views.revision, pipeline, scenario_id)
         else:
-            revision = views.revision(pipeline)
+            revision = views.revision(pipeline, scenario_id)
 
         def render() -> bytes:  # the agreement across distributions is cached beside it, once per revision
             return views.leaderboard(pipeline, scenario_id, distribution, cache, revision).model_dump_json().encode()
@@ -220,9 +220,9 @@ def _leaderboard_key(scenario_id: str, distribution: str) -> tuple[str, str]:
 def fast_leaderboard(pipeline: Pipeline, cache: RenderCache) -> CachedRead:
     """The leaderboard route's cache hits, for :class:`wavebench.web.fastpath.FastReads` to answer."""
 
-    def fingerprint() -> object:
+    def fingerprint(scenario_id: str) -> object:
         # A remote store must be listed to know its revision: that is the route's job, in a thread.
-        return PASS if pipeline.store.remote else views.revision(pipeline)
+        return PASS if pipeline.store.remote else views.revision(pipeline, scenario_id)
 
     return CachedRead(name="leaderboard", prefix=f"{API_PREFIX}/leaderboard/", cache=cache, key=_leaderboard_key,
                       fingerprint=fingerprint, param="distribution", default=DEFAULT_DISTRIBUTION,

@@ -46,8 +46,8 @@ class CachedRead:
         prefix: the path up to the one variable segment, e.g. ``/api/v1/leaderboard/``.
         cache: the render cache the route fills.
         key: (segment, param value) → the route's cache key.
-        fingerprint: the route's fingerprint of a valid entry, or ``PASS`` to leave this request
-            to the route (called per request: must take microseconds).
+        fingerprint: segment → the route's fingerprint of a valid entry, or ``PASS`` to leave
+            this request to the route (called per request: must take microseconds).
         param: the one query parameter the route reads; ``default`` when it is absent.
         media_type: content type the route sends.
     """
@@ -56,7 +56,7 @@ class CachedRead:
     prefix: str
     cache: RenderCache
     key: Callable[[str, str], Hashable]
-    fingerprint: Callable[[], object]
+    fingerprint: Callable[[str], object]
     param: str
     default: str
     media_type: str
@@ -103,7 +103,7 @@ class FastReads:
             value = _only_param(scope["query_string"], read.param, read.default)
             if value is None:
                 return None
-            fingerprint = read.fingerprint()
+            fingerprint = read.fingerprint(segment)
             if fingerprint is PASS:
                 return None
             rendered = read.cache.fresh(read.key(segment, value), fingerprint)

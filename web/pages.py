@@ -90,5 +90,5 @@ def _page_key(scenario_id: str, distribution: str) -> tuple[str, str, str]:
 def fast_leaderboard_page(cache: RenderCache) -> CachedRead:
     """The leaderboard page's cache hits, for :class:`wavebench.web.fastpath.FastReads` to answer."""
     return CachedRead(name="leaderboard page", prefix="/leaderboard/", cache=cache, key=_page_key,
-                      fingerprint=lambda: None, param="distribution", default=DEFAULT_DISTRIBUTION,
+                      fingerprint=lambda _scenario: None, param="distribution", default=DEFAULT_DISTRIBUTION,
                       media_type="text/html; charset=utf-8")

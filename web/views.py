@@ -208,9 +208,10 @@ def distributions() -> list[DistributionView]:
     return [DistributionView(id=d.id, title=d.title) for d in DISTRIBUTIONS.values()]
 
 
-def revision(pipeline: Pipeline) -> int:
-    """The catalog's revision: changes with any run, KPI row or baseline (microseconds to read)."""
-    return pipeline.revision()
+def revision(pipeline: Pipeline, scenario_id: str) -> int:
+    """The revision of what a scenario's leaderboard ranks: changes with its done runs, their KPI
+    rows and its baseline, not with queued or processing runs (microseconds to read)."""
+    return pipeline.revision(scenario_id)
 
 
 def reproduction(raw: dict[str, Any] | None) -> ReproductionView | None:

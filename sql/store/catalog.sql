@@ -30,6 +30,49 @@ CREATE TABLE IF NOT EXISTS baselines (
     scenario_id TEXT PRIMARY KEY,
     run_id      TEXT NOT NULL
 );
+-- A counter per scenario that moves whenever what its leaderboard ranks changes: a done run (its
+-- row, KPI rows, versions, reproduction), a run becoming or ceasing to be done, its baseline. The
+-- leaderboard's cache is validated against it, so queued and processing states, which every
+-- upload writes, do not re-render the leaderboard.
+CREATE TABLE IF NOT EXISTS ranking_revisions (
+    scenario_id TEXT PRIMARY KEY NOT NULL,
+    revision    INTEGER NOT NULL
+);
+CREATE TRIGGER IF NOT EXISTS ranking_run_inserted AFTER INSERT ON runs WHEN NEW.status = 'done' BEGIN
+    INSERT INTO ranking_revisions (scenario_id, revision) VALUES (NEW.scenario_id, 1)
+    ON CONFLICT (scenario_id) DO UPDATE SET revision = revision + 1;
+END;
+CREATE TRIGGER IF NOT EXISTS ranking_run_updated AFTER UPDATE ON runs
+WHEN NEW.status = 'done' OR OLD.status = 'done' BEGIN
+    INSERT INTO ranking_revisions (scenario_id, revision) VALUES (NEW.scenario_id, 1)
+    ON CONFLICT (scenario_id) DO UPDATE SET revision = revision + 1;
+END;
+CREATE TRIGGER IF NOT EXISTS ranking_run_deleted AFTER DELETE ON runs WHEN OLD.status = 'done' BEGIN
+    INSERT INTO ranking_revisions (scenario_id, revision) VALUES (OLD.scenario_id, 1)
+    ON CONFLICT (scenario_id) DO UPDATE SET revision = revision + 1;
+END;
+CREATE TRIGGER IF NOT EXISTS ranking_kpis_inserted AFTER INSERT ON run_kpis
+WHEN (SELECT scenario_id FROM runs WHERE run_id = NEW.run_id) IS NOT NULL BEGIN
+    INSERT INTO ranking_revisions (scenario_id, revision) VALUES ((SELECT scenario_id FROM runs WHERE run_id = NEW.run_id), 1)
+    ON CONFLICT (scenario_id) DO UPDATE SET revision = revision + 1;
+END;
+CREATE TRIGGER IF NOT EXISTS ranking_kpis_deleted AFTER DELETE ON run_kpis
+WHEN (SELECT scenario_id FROM runs WHERE run_id = OLD.run_id) IS NOT NULL BEGIN
+    INSERT INTO ranking_revisions (scenario_id, revision) VALUES ((SELECT scenario_id FROM runs WHERE run_id = OLD.run_id), 1)
+    ON CONFLICT (scenario_id) DO UPDATE SET revision = revision + 1;
+END;
+CREATE TRIGGER IF NOT EXISTS ranking_baseline_inserted AFTER INSERT ON baselines BEGIN
+    INSERT INTO ranking_revisions (scenario_id, revision) VALUES (NEW.scenario_id, 1)
+    ON CONFLICT (scenario_id) DO UPDATE SET revision = revision + 1;
+END;
+CREATE TRIGGER IF NOT EXISTS ranking_baseline_updated AFTER UPDATE ON baselines BEGIN
+    INSERT INTO ranking_revisions (scenario_id, revision) VALUES (NEW.scenario_id, 1)
+    ON CONFLICT (scenario_id) DO UPDATE SET revision = revision + 1;
+END;
+CREATE TRIGGER IF NOT EXISTS ranking_baseline_deleted AFTER DELETE ON baselines BEGIN
+    INSERT INTO ranking_revisions (scenario_id, revision) VALUES (OLD.scenario_id, 1)
+    ON CONFLICT (scenario_id) DO UPDATE SET revision = revision + 1;
+END;
 
 -- name: upsert_run
 INSERT INTO runs (run_id, scenario_id, status, metadata, reasons, summary, energy_version, query_version,
@@ -133,6 +176,9 @@ INSERT INTO runs (run_id, scenario_id, status, metadata, reasons, summary, energ
            attempts, created_at, updated_at, status_etag, reproduction FROM fresh.runs;
 INSERT INTO run_kpis (run_id, distribution_id, row) SELECT run_id, distribution_id, row FROM fresh.run_kpis;
 INSERT INTO baselines (scenario_id, run_id) SELECT scenario_id, run_id FROM fresh.baselines;
+
+-- name: ranking_revision
+SELECT revision FROM ranking_revisions WHERE scenario_id = :scenario_id;
 
 -- name: data_version
 -- Changes whenever another connection (a worker process) commits to the file; this

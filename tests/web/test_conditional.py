@@ -62,6 +62,47 @@ def test_catalog_revision_sees_its_own_and_other_connections_writes(tmp_path):
         theirs.close()
 
 
+def _doc(run_id: str, status: str, scenario: str = SCENARIO) -> dict:
+    return {"run_id": run_id, "scenario_id": scenario, "status": status, "created_at": "2026-01-01T00:00:00",
+            "updated_at": "2026-01-01T00:00:00", "energy_version": "e1", "query_version": "q1"}
+
+
+def test_the_ranking_revision_moves_with_what_the_leaderboard_ranks_and_only_that(tmp_path):
+    # Why: every status write of an upload (queued, processing) re-rendered the leaderboard; in a
+    # burst of uploads each reader queued behind those renders.
+    path = tmp_path / "catalog.sqlite"
+    ours = Catalog(path, energy_version="e1", query_version="q1")
+    theirs = Catalog(path, energy_version="e1", query_version="q1")  # a worker process's connection
+    try:
+        seen = [ours.ranking_revision(SCENARIO)]
+
+        def moved() -> bool:
+            seen.append(ours.ranking_revision(SCENARIO))
+            return seen[-1] != seen[-2]
+
+        theirs.upsert(_doc("r1", "queued"), {}, None, None, None)
+        assert not moved()
+        theirs.upsert(_doc("r1", "processing"), {}, None, None, None)
+        assert not moved()
+        theirs.upsert(_doc("r2", "rejected"), {}, None, None, None)
+        assert not moved()
+        theirs.upsert(_doc("r1", "done"), {}, {"n": 1}, [{"distribution_id": "fleet-mix-v1", "run_id": "r1"}], None)
+        assert moved()
+        theirs.upsert(_doc("other", "done", scenario="ring-22-v1"), {}, {"n": 1}, [], None)
+        assert not moved()  # another scenario's leaderboard
+        ours.set_baseline(SCENARIO, "r1")
+        assert moved()
+        theirs.upsert(_doc("r1", "processing"), {}, None, None, None)  # re-processing takes it off
+        assert moved()
+        theirs.delete("r2")  # a rejected run
+        assert not moved()
+        theirs.delete("r1")
+        assert moved()
+    finally:
+        ours.close()
+        theirs.close()
+
+
 def test_leaderboard_json_is_gzipped_tagged_and_revalidated(client):
     zipped = client.get(BOARD, headers={"Accept-Encoding": "gzip"})
     plain = client.get(BOARD, headers={"Accept-Encoding": "identity"})

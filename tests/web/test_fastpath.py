@@ -216,7 +216,7 @@ def test_query_parsing_matches_what_the_route_reads():
 
 
 def test_a_failing_fingerprint_leaves_the_request_to_the_route():
-    def broken() -> object:
+    def broken(_scenario: str) -> object:
         raise RuntimeError("catalog unreadable")
 
     cache = RenderCache()

@@ -1,7 +1,13 @@
-"""`wavebench serve`: the leaderboard web service, with the queue consumer in the same process.
+"""`wavebench serve`: the leaderboard web service, with the queue consumer beside it.
 
-With ``--workers N`` (N > 1) uvicorn runs N server processes on one socket and this process
-supervises them and runs the queue consumer itself, so runs are processed exactly once. Each
+The consumer runs in a process of its own (``wavebench worker --server-consumer``), started and
+stopped with the server, at a lower CPU priority (nice +10): validating, converting and scoring a
+run takes seconds of CPU, which in the server's process would hold the interpreter and the cores
+away from the readers (a burst of 50 uploads used to push the p99 of cached reads past half a
+second). On Linux it is also told to stop when the server dies, however it dies.
+
+With ``--workers N`` (N > 1) uvicorn runs N server processes on one socket; the one consumer
+process still processes every run exactly once. Each
 worker's leaderboard cache is validated against the catalog's revision on every request (SQLite's
 ``data_version`` moves when another process commits), so a run finished by the consumer, or a
 baseline changed through another worker, shows in every worker at once.
@@ -11,11 +17,20 @@ from __future__ import annotations
 
 import gc
 import os
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import typer
 
 from wavebench.options import ENERGY_MODELS_HELP, private_files, use_energy_models
+
+#: [s] how long a thread may hold the interpreter before another that waits gets it (Python's
+#: default is 5 ms). The event loop answers a cached read in tens of microseconds, but each of
+#: its turns waits for the interpreter behind the threads that render, spool uploads or parse
+#: JSON; a shorter slice makes those waits shorter.
+SWITCH_INTERVAL_S = 0.0005
 
 
 def _freeze() -> None:
@@ -24,6 +39,7 @@ def _freeze() -> None:
     # would stall every request in flight.
     gc.collect()
     gc.freeze()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
 
 
 def worker_app():
@@ -35,6 +51,23 @@ def worker_app():
     app = create_app(WebSettings())
     _freeze()
     return app
+
+
+def start_consumer(data_dir: Path) -> subprocess.Popen:
+    """``wavebench worker --server-consumer`` on ``data_dir`` (settings from the environment)."""
+    return subprocess.Popen([sys.executable, "-m", "wavebench.cli", "worker", "--server-consumer",
+                             "--parent", str(os.getpid()), "--data", str(data_dir)])
+
+
+def stop_consumer(proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
+    """Let the consumer finish its message (SIGINT), then make sure it is gone."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout_s)
 
 
 def register(app: typer.Typer) -> None:
@@ -61,7 +94,7 @@ def register(app: typer.Typer) -> None:
         from wavebench.web.app import create_app
         from wavebench.web.settings import WebSettings
 
-        overrides: dict[str, object] = {"run_consumer": consumer and workers == 1}
+        overrides: dict[str, object] = {"run_consumer": False}
         if data is not None:
             overrides["data_dir"] = data
         settings = WebSettings(**overrides)
@@ -73,24 +106,21 @@ def register(app: typer.Typer) -> None:
         server = {"host": host, "port": port, "log_level": log_level, "loop": "uvloop", "http": "httptools",
                   "access_log": access_log, "backlog": backlog}
 
-        if workers == 1:
-            def factory():
-                built = create_app(settings)
-                _freeze()
-                return built
-
-            uvicorn.run(factory, factory=True, **server)
-            return
-
-        # The workers are spawned afresh and read their settings from the environment.
+        # The consumer and the --workers processes read their settings from the environment.
         os.environ["WAVEBENCH_DATA_DIR"] = str(settings.data_dir)
         os.environ["WAVEBENCH_RUN_CONSUMER"] = "false"
-        pipeline = create_pipeline(settings) if consumer else None
-        if pipeline is not None:
-            pipeline.start_consumer()
+        create_pipeline(settings).close()  # the data directory's stores exist before either starts
+        proc = start_consumer(settings.data_dir) if consumer else None
         try:
-            uvicorn.run("wavebench.commands.serve:worker_app", factory=True, workers=workers, **server)
+            if workers == 1:
+                def factory():
+                    built = create_app(settings)
+                    _freeze()
+                    return built
+
+                uvicorn.run(factory, factory=True, **server)
+            else:
+                uvicorn.run("wavebench.commands.serve:worker_app", factory=True, workers=workers, **server)
         finally:
-            if pipeline is not None:
-                pipeline.stop_consumer()
-                pipeline.close()
+            if proc is not None:
+                stop_consumer(proc)

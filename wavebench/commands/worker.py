@@ -24,6 +24,11 @@ def register(app: typer.Typer) -> None:
         provision: bool = typer.Option(False, "--provision",
                                        help="Create bucket, queue, dead-letter queue and notification first "
                                             "(S3 mode, for local endpoints)."),
+        server_consumer: bool = typer.Option(False, "--server-consumer", hidden=True,
+                                             help="Run as `serve`'s consumer: queue stale runs first and "
+                                                  "recover unfinished uploads as it goes, at a lower priority."),
+        parent: int | None = typer.Option(None, "--parent", hidden=True,
+                                          help="Process id of the server this consumer serves: stop with it."),
     ) -> None:
         """Process uploaded runs: the embedded store's queue, or an SQS queue fed by a bucket.
 
@@ -32,6 +37,8 @@ def register(app: typer.Typer) -> None:
         """
         use_energy_models(energy_models)
         private_files()
+        if server_consumer:
+            _serve_beside(parent)
         import logging
 
         from wavebench.core.errors import WavebenchError
@@ -53,14 +60,41 @@ def register(app: typer.Typer) -> None:
         where = settings.queue_url if settings.store == "s3" else settings.data_dir
         typer.echo(f"wavebench worker: consuming {where}", err=True)
         try:
-            handled = Worker(pipeline.queue, pipeline.deps, settings).run(once=once, max_messages=max_messages,
-                                                                             threads=threads)
+            if server_consumer:
+                handled = pipeline.consume(once=once, max_messages=max_messages, threads=threads)
+            else:
+                handled = Worker(pipeline.queue, pipeline.deps, settings).run(once=once, max_messages=max_messages,
+                                                                                 threads=threads)
         except KeyboardInterrupt:
             handled = None
         finally:
             pipeline.close()
         if handled is not None:
             typer.echo(f"handled {handled} message(s)", err=True)
+
+
+#: Niceness of the server's consumer (nice(2)): below the server, so that reads come first.
+CONSUMER_NICE = 10
+
+
+def _serve_beside(parent: int | None) -> None:
+    """Lower this process's priority by :data:`CONSUMER_NICE` (its DuckDB threads with it) and, on
+    Linux, ask for a SIGTERM when ``parent`` dies, however it dies (kill -9 included), so that no
+    consumer outlives its server."""
+    import os
+    import signal
+
+    os.nice(CONSUMER_NICE)
+    if parent is None:
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the server's exit handler stops it
+        return
+    if os.getppid() != parent:  # the server died before the request took effect
+        raise SystemExit(0)
 
 
 def _provision(settings) -> None:

@@ -1,0 +1,38 @@
+"""`wavebench serve` runs its consumer in a process of its own, below the server's priority, and
+never lets it outlive the server (not even a server killed with SIGKILL)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import psutil
+from processes import serve_process
+
+WAVEBENCH = Path(sys.executable).with_name("wavebench")
+
+
+def _consumer_of(server: psutil.Process, deadline_s: float = 60.0) -> psutil.Process:
+    deadline = time.monotonic() + deadline_s
+    while time.monotonic() < deadline:
+        for child in server.children():
+            if "--server-consumer" in child.cmdline():
+                return child
+        time.sleep(0.05)
+    raise AssertionError("the server started no consumer")
+
+
+def test_the_consumer_runs_beside_the_server_at_lower_priority_and_dies_with_it(tmp_path, pick_port) -> None:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("WAVEBENCH_")} | {"WAVEBENCH_REPRODUCE": "false"}
+    with serve_process([str(WAVEBENCH), "serve", "--data", str(tmp_path / "data")], port=pick_port(), cwd=tmp_path,
+                       env=env, log=tmp_path / "serve.log") as _url:
+        (server,) = [p for p in psutil.process_iter(["cmdline"])
+                     if p.info["cmdline"] and "serve" in p.info["cmdline"] and str(tmp_path / "data") in p.info["cmdline"]]
+        consumer = _consumer_of(server)
+        assert consumer.nice() == server.nice() + 10
+        os.kill(server.pid, signal.SIGKILL)
+        server.wait(30)
+        assert consumer.wait(30) is not None or not consumer.is_running()
