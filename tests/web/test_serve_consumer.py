@@ -36,3 +36,13 @@ def test_the_consumer_runs_beside_the_server_at_lower_priority_and_dies_with_it(
         os.kill(server.pid, signal.SIGKILL)
         server.wait(30)
         assert consumer.wait(30) is not None or not consumer.is_running()
+
+
+def test_spool_files_a_killed_server_left_are_removed_when_the_next_one_starts(tmp_path, pick_port) -> None:
+    spool = tmp_path / "data" / "spool"
+    spool.mkdir(parents=True)
+    (spool / "upload-left-by-a-killed-server").write_bytes(b"x" * 1024)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("WAVEBENCH_")} | {"WAVEBENCH_REPRODUCE": "false"}
+    with serve_process([str(WAVEBENCH), "serve", "--data", str(tmp_path / "data"), "--no-consumer"],
+                       port=pick_port(), cwd=tmp_path, env=env, log=tmp_path / "serve.log"):
+        assert list(spool.glob("upload-*")) == []

@@ -59,6 +59,17 @@ def start_consumer(data_dir: Path) -> subprocess.Popen:
                              "--parent", str(os.getpid()), "--data", str(data_dir)])
 
 
+def _drop_orphan_spools(directory: Path) -> int:
+    """Remove the spool files of uploads a killed server was receiving (no upload is in flight
+    before this server starts; what was accepted of them is in the store, see
+    ``Pipeline.recover_uploads``). Returns how many were removed."""
+    removed = 0
+    for leftover in directory.glob("upload-*"):
+        leftover.unlink(missing_ok=True)
+        removed += 1
+    return removed
+
+
 def stop_consumer(proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
     """Let the consumer finish its message (SIGINT), then make sure it is gone."""
     if proc.poll() is None:
@@ -110,6 +121,7 @@ def register(app: typer.Typer) -> None:
         os.environ["WAVEBENCH_DATA_DIR"] = str(settings.data_dir)
         os.environ["WAVEBENCH_RUN_CONSUMER"] = "false"
         create_pipeline(settings).close()  # the data directory's stores exist before either starts
+        _drop_orphan_spools(settings.data_dir / "spool")
         proc = start_consumer(settings.data_dir) if consumer else None
         try:
             if workers == 1:
