@@ -1,0 +1,12 @@
+"""Exit statuses of every `wavebench` command (README, "Command line")."""
+
+from __future__ import annotations
+
+#: Success.
+OK = 0
+#: The command ran and what it reports failed: a run rejected or failed, an error it names.
+FAILED = 1
+#: A usage error: an unknown option, a missing or invalid argument (click's own status).
+USAGE = 2
+#: A wait ran out before the runs it waited for were settled (e.g. ``submit --wait``).
+TIMEOUT = 3
