@@ -9,15 +9,29 @@ STAMP   := $(VENV)/.installed
 # with the locked numpy and pandas: it is installed without its declared dependencies.
 FASTSIM := fastsim==2.1.5
 
-.PHONY: demo demo-quick test lint lint-imports bench setup system clean
+.PHONY: demo demo-quick test lint lint-imports bench setup system clean lock
 
-$(STAMP): pyproject.toml requirements.lock
+# The locks (hashes included): requirements/runtime.lock, what `pip install wavebench` needs, for
+# the image (runtime-sumo.lock with SUMO, local-aws.lock with the moto endpoint of
+# docker-compose.yml); requirements/dev.lock, that plus the extras sumo, study, local-aws and dev,
+# for this checkout.
+# Bytecode is compiled at install: every later process starts without compiling its imports.
+$(STAMP): pyproject.toml requirements/dev.lock
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --disable-pip-version-check uv
-	$(BIN)/uv pip install -q -p $(BIN)/python -r requirements.lock
-	$(BIN)/uv pip install -q -p $(BIN)/python --no-deps -e .
-	$(BIN)/uv pip install -q -p $(BIN)/python --no-deps $(FASTSIM)
+	$(BIN)/uv pip install -q --compile-bytecode -p $(BIN)/python -r requirements/dev.lock
+	$(BIN)/uv pip install -q --compile-bytecode -p $(BIN)/python --no-deps -e .
+	$(BIN)/uv pip install -q --compile-bytecode -p $(BIN)/python --no-deps $(FASTSIM)
 	touch $(STAMP)
+
+# Re-resolve both locks after a change of pyproject.toml's dependencies (keeps the pinned versions
+# that still fit; `make lock UPGRADE=--upgrade` takes the newest).
+LOCK := $(BIN)/uv pip compile pyproject.toml -p 3.11 --generate-hashes -q --custom-compile-command "make lock" $(UPGRADE)
+lock: setup
+	$(LOCK) -o requirements/runtime.lock
+	$(LOCK) --extra sumo -o requirements/runtime-sumo.lock
+	$(LOCK) --extra local-aws -o requirements/local-aws.lock
+	$(LOCK) --extra dev --extra sumo --extra study --extra local-aws -o requirements/dev.lock
 
 setup: $(STAMP)
 

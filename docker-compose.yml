@@ -16,8 +16,10 @@ x-wavebench-env: &wavebench-env
 
 services:
   aws:
-    build: .
-    image: wavebench:local
+    build:
+      context: .
+      target: local-aws
+    image: wavebench:local-aws
     # moto keeps S3 and SQS in one process, which is what lets S3 notify the queue.
     command: ["moto_server", "-H", "0.0.0.0", "-p", "5000"]
     ports:
@@ -29,7 +31,9 @@ services:
       retries: 12
 
   worker:
-    build: .
+    build:
+      context: .
+      target: runtime
     image: wavebench:local
     # --provision creates the bucket, the queue with its dead-letter queue and the notification.
     command: ["wavebench", "worker", "--provision"]
@@ -48,7 +52,9 @@ services:
       start_period: 20s
 
   web:
-    build: .
+    build:
+      context: .
+      target: runtime
     image: wavebench:local
     # The worker consumes the queue; the web app only submits and reads.
     command: ["wavebench", "serve", "--host", "0.0.0.0", "--port", "8000", "--data", "/data", "--no-consumer"]

@@ -134,7 +134,7 @@ def wheel(snapshot: Path, tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def venv(wheel: Path, tmp_path_factory) -> Venv:
     """A new venv (no system site-packages) with the wheel and its declared dependencies, pinned to
-    requirements.lock. The lock constrains versions only: what gets installed is what the wheel's
+    requirements/dev.lock. The lock constrains versions only: what gets installed is what the wheel's
     metadata asks for, so a dependency missing from pyproject shows up here. uv installs from its
     cache, which ``make setup`` filled, in a few seconds."""
     base = tmp_path_factory.mktemp("venv")
@@ -143,7 +143,7 @@ def venv(wheel: Path, tmp_path_factory) -> Venv:
     env = _clean_env()
     _run([_uv(), "venv", "--quiet", "--python", sys.executable, str(root)], cwd=work, env=env)
     _run([_uv(), "pip", "install", "--quiet", "--python", str(root / "bin" / "python"),
-          str(wheel), "--constraint", str(REPO / "requirements.lock")],
+          str(wheel), "--constraint", str(REPO / "requirements" / "dev.lock")],
          cwd=work, env=env, timeout=BUILD_TIMEOUT_S)
     return Venv(root=root, work=work, env=_clean_env(path_first=root / "bin"))
 

@@ -112,9 +112,9 @@ def register(app: typer.Typer) -> None:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         typer.echo(f"wavebench leaderboard on http://{host}:{port}/ (data in {settings.data_dir}, "
                    f"{workers} server process{'es' if workers > 1 else ''})")
-        # uvloop and httptools (C event loop and parser) named outright, so a missing one fails
-        # at start-up instead of silently falling back to the pure-Python versions.
-        server = {"host": host, "port": port, "log_level": log_level, "loop": "uvloop", "http": "httptools",
+        # uvloop and httptools (C event loop and parser) where installed (uvicorn[standard] installs
+        # them where they exist: not uvloop on Windows), the pure-Python ones otherwise.
+        server = {"host": host, "port": port, "log_level": log_level, "loop": "auto", "http": "auto",
                   "access_log": access_log, "backlog": backlog}
 
         # The consumer and the --workers processes read their settings from the environment.

@@ -21,6 +21,8 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, Protocol
 
+from wavebench.core.errors import InvalidInput
+
 #: Names of the executors, as ``--executor`` spells them.
 EXECUTORS = ("local", "dask")
 
@@ -99,7 +101,10 @@ class DaskExecutor:
 
     def __init__(self, address: str | None = None, workers: int | None = None) -> None:
         # dask.distributed takes ~1 s to import; only the dask executor needs it.
-        from distributed import Client, LocalCluster
+        try:
+            from distributed import Client, LocalCluster
+        except ModuleNotFoundError:
+            raise InvalidInput("the dask executor needs dask.distributed: pip install 'wavebench[study]'") from None
 
         self.address = address
         self._cluster = None

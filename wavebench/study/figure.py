@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from wavebench.core.errors import InvalidInput
 from wavebench.study.entries import baseline_entry, has_intervals
 
 #: Line colours per variant (colour-blind safe: Okabe-Ito); red and black are kept for the flags
@@ -71,7 +72,10 @@ def _title(entries: pd.DataFrame, scenario_id: str) -> str:
 def write_png(entries: pd.DataFrame, path: Path, scenario_id: str) -> Path:
     """Draw the figure of the entries table with matplotlib into ``path`` (PNG, 150 dpi)."""
     # matplotlib takes ~0.5 s to import; only figure writing needs it.
-    import matplotlib
+    try:
+        import matplotlib
+    except ModuleNotFoundError:
+        raise InvalidInput("the study's figure needs matplotlib: pip install 'wavebench[study]'") from None
 
     matplotlib.use("Agg")  # files only; never open a window
     # pyplot after the backend is chosen
