@@ -10,12 +10,29 @@
   :mod:`~wavebench.study.summary`: the outputs; :mod:`~wavebench.study.paper` ties them together.
 """
 
-from wavebench.study.entries import build_entries
-from wavebench.study.executors import DaskExecutor, LocalExecutor, make_executor
-from wavebench.study.paper import StudyResult, run_paper_study
-from wavebench.study.plan import ENGINES, RunSpec, paper_plan, parse_seeds, resolve_duration
-from wavebench.study.sweep import SweepResult, run_sweep
-from wavebench.study.targets import HttpTarget, PipelineTarget, make_target
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+#: Where each name of the package lives. Imported on first use (PEP 562), so that importing one
+#: submodule (``simulate`` needs only :func:`parse_seeds`) does not import pandas, DuckDB and the
+#: pipeline that the tables and entries need.
+_LOCATIONS = {
+    "build_entries": "entries",
+    "DaskExecutor": "executors", "LocalExecutor": "executors", "make_executor": "executors",
+    "StudyResult": "paper", "run_paper_study": "paper",
+    "ENGINES": "plan", "RunSpec": "plan", "paper_plan": "plan", "parse_seeds": "plan", "resolve_duration": "plan",
+    "SweepResult": "sweep", "run_sweep": "sweep",
+    "HttpTarget": "targets", "PipelineTarget": "targets", "make_target": "targets",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LOCATIONS:
+        raise AttributeError(f"module 'wavebench.study' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"wavebench.study.{_LOCATIONS[name]}"), name)
+
 
 __all__ = [
     "ENGINES",
