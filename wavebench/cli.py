@@ -10,7 +10,7 @@ import importlib
 
 import typer
 
-from wavebench import __version__
+from wavebench import __version__, exit_codes
 from wavebench.core.errors import WavebenchError
 
 #: Sub-command modules in the order ``--help`` lists them.
@@ -77,7 +77,7 @@ def main() -> None:
         app()
     except WavebenchError as exc:
         typer.echo(f"error: {exc.message}", err=True)
-        raise SystemExit(1) from None
+        raise SystemExit(exit_codes.FAILED) from None
 
 
 if __name__ == "__main__":

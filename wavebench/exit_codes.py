@@ -1,4 +1,5 @@
-"""Exit statuses of every `wavebench` command (README, "Command line")."""
+"""Exit statuses of every `wavebench` command (docs/cli.md, "Exit status"); commands raise
+``typer.Exit(exit_codes.X)`` with these names, never a bare number."""
 
 from __future__ import annotations
 

@@ -27,7 +27,7 @@ def test_token_create_prints_a_working_token(tmp_path):
     holder = TokenStore.in_data_dir(tmp_path).lookup(token)
     assert holder is not None and holder.name == "lab-z" and holder.admin
     listed = CliRunner().invoke(app, ["token", "list", "--data", str(tmp_path)])
-    assert listed.output.strip() == "lab-z\tadmin"
+    assert listed.output.strip() == "lab-z\tadmin\tactive\tno expiry"
 
 
 def test_submit_uploads_and_prints_the_run_id(server, pipeline):
@@ -123,7 +123,7 @@ def test_submit_uploads_several_files_and_waits_for_all(server, pipeline, tmp_pa
         waited = CliRunner().invoke(app, ["submit", str(files[0]), str(bad), "--url", server.url, "--token",
                                           server.submit_token, "--scenario", SCENARIO, "--controller", "cli_bad",
                                           "--wait"])
-        assert waited.exit_code == 2, waited.output
+        assert waited.exit_code == 1, waited.output  # a rejected run (exit_codes.FAILED); 3 is a timeout
         more = waited.stdout.split()
         run_ids += more
         assert len(more) == 2

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from wavebench import exit_codes
+
 
 def register(energy_app: typer.Typer) -> None:
     """Add the ``fit`` sub-command to the ``energy`` command group."""
@@ -32,12 +34,13 @@ def register(energy_app: typer.Typer) -> None:
 
         Examples:
 
+        \b
           wavebench energy fit --vehicle 2016_TOYOTA_Corolla_4cyl_2WD --out corolla.json
-
           wavebench energy fit -v 2016_TOYOTA_Corolla_4cyl_2WD -v 2017_Toyota_Highlander_3.5_L
           -v 2017_Ford_F-150_Ecoboost --family fastsim-3 --out fastsim-3.json
 
-        Progress goes to stderr; the fit statistics and the cycle errors to stdout.
+        Progress goes to stderr; the fit statistics and the cycle errors to stdout. Exit status 1
+        when FASTSim is missing or the fit fails, 2 for a usage error (an unknown vehicle, grid or cycle).
         """
         from wavebench.energy.families import FamilyError, load_family
         from wavebench.energy.fit.cycles import GRIDS
@@ -49,7 +52,7 @@ def register(energy_app: typer.Typer) -> None:
             return
         if not vehicle or out is None:
             typer.echo("error: --vehicle and --out are required (--list shows FASTSim's vehicles)", err=True)
-            raise typer.Exit(2)
+            raise typer.Exit(exit_codes.USAGE)
         if grid not in GRIDS:
             raise typer.BadParameter(f"unknown grid {grid!r}; known: {', '.join(GRIDS)}", param_hint="--grid")
         names = [c.strip() for c in cycles.split(",") if c.strip()]
@@ -61,16 +64,16 @@ def register(energy_app: typer.Typer) -> None:
             doc = build_family(fits, family, command=shlex.join(args))
         except FastsimMissing as exc:
             typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(2) from None
+            raise typer.Exit(exit_codes.FAILED) from None
         except (FastsimVehicleError, KeyError, ValueError) as exc:
             typer.echo(f"error: {exc.args[0] if exc.args else exc}", err=True)
-            raise typer.Exit(2) from None
+            raise typer.Exit(exit_codes.USAGE) from None
         path = write_family(doc, out)
         try:
             loaded = load_family(path)
         except FamilyError as exc:  # the registry refuses what the fit wrote: a bug here, say so plainly
             typer.echo(f"error: the family written does not load: {exc}", err=True)
-            raise typer.Exit(1) from None
+            raise typer.Exit(exit_codes.FAILED) from None
         typer.echo(f"wrote {path}: family {loaded.id} ({loaded.form.id}), {len(loaded.models)} class(es), "
                    f"{len(loaded.checks)} check values verified by the registry")
         for f in fits:
@@ -90,7 +93,7 @@ def _print_shipped() -> None:
         names = cycle_names()
     except FastsimMissing as exc:
         typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
+        raise typer.Exit(exit_codes.FAILED) from None
     typer.echo("FASTSim 2.1.5 vehicles (--vehicle NAME; pfm-v2 fits the conventional ones):")
     for v in vehicles:
         typer.echo(f"  {v.name:<34} {v.title:<36} {v.powertrain:<5} {v.fuel:<9} {v.mass_kg:7.0f} kg")

@@ -16,7 +16,8 @@ from typing import Any
 
 import typer
 
-from wavebench.options import ENERGY_MODELS_HELP, private_files, use_energy_models
+from wavebench import exit_codes
+from wavebench.options import DATA_HELP, ENERGY_MODELS_HELP, JSON_HELP, private_files, use_energy_models
 
 
 def default_workers() -> int:
@@ -39,8 +40,8 @@ def register(app: typer.Typer) -> None:
         workers: int | None = typer.Option(None, "--workers", min=1, max=64,
                                            help="Runs side by side in separate processes (default: the CPUs, at "
                                                 "most the number of runs)."),
-        json_out: bool = typer.Option(False, "--json", help="Print one JSON document on stdout, no progress bar."),
-        data: Path | None = typer.Option(None, "--data", help="Data directory (default: WAVEBENCH_DATA_DIR)."),
+        json_out: bool = typer.Option(False, "--json", help=JSON_HELP + " No progress bar."),
+        data: Path | None = typer.Option(None, "--data", help=DATA_HELP),
         energy_models: Path | None = typer.Option(None, "--energy-models", help=ENERGY_MODELS_HELP),
         rebuild_catalog: bool = typer.Option(False, "--rebuild-catalog",
                                              help="Rebuild the catalog from the store first."),
@@ -48,13 +49,14 @@ def register(app: typer.Typer) -> None:
         """Recompute KPI results after an energy-model or query change (see `wavebench kpis`).
 
         Other settings (store, bucket, ...) come from WAVEBENCH_* variables, as for `wavebench worker`.
-        Prints one line per run (run id, outcome, detail) and a summary on stderr; exits 1 when a run
-        failed. Examples:
+        Prints one line per run (run id, outcome, detail) and a summary on stderr. Exit status 1
+        when a run failed, 2 for a usage error or invalid settings.
 
+        Examples:
+
+        \b
           wavebench reprocess --all --dry-run --data data/mine
-
           wavebench reprocess --scenario i210-5lane-v1 --workers 2 --data data/mine
-
           wavebench reprocess --run r20261212T003000-1a2b3c4d --json --data data/mine
         """
         use_energy_models(energy_models)
@@ -66,13 +68,13 @@ def register(app: typer.Typer) -> None:
 
         if sum((all_runs, scenario is not None, run is not None)) != 1:
             typer.echo("error: give exactly one of --all, --scenario ID or --run ID", err=True)
-            raise typer.Exit(2)
+            raise typer.Exit(exit_codes.USAGE)
         try:
             settings = load_settings(data_dir=data)
             pipeline = create_pipeline(settings)
         except WavebenchError as exc:
             typer.echo(f"error: {exc.message}", err=True)
-            raise typer.Exit(2) from None
+            raise typer.Exit(exit_codes.USAGE) from None
         try:
             if rebuild_catalog:
                 # Built into a new file and swapped in once complete: on a failure the old catalog stays.
@@ -94,7 +96,7 @@ def register(app: typer.Typer) -> None:
             wall_s = time.perf_counter() - started
         except WavebenchError as exc:
             typer.echo(f"error: {exc.message}", err=True)
-            raise typer.Exit(1) from None
+            raise typer.Exit(exit_codes.FAILED) from None
         finally:
             pipeline.close()
         order = {t.run_id: i for i, t in enumerate(targets)}
@@ -112,7 +114,7 @@ def register(app: typer.Typer) -> None:
                        f"{tally['rejected']} rejected, {tally['failed']} failed in {wall_s:.1f} s "
                        f"({rate:.1f} runs/min)", err=True)
         if tally["failed"]:
-            raise typer.Exit(1)
+            raise typer.Exit(exit_codes.FAILED)
 
 
 def _json(doc: dict) -> str:

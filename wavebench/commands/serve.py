@@ -24,7 +24,7 @@ from pathlib import Path
 
 import typer
 
-from wavebench.options import ENERGY_MODELS_HELP, private_files, use_energy_models
+from wavebench.options import DATA_HELP, ENERGY_MODELS_HELP, private_files, use_energy_models
 
 #: [s] how long a thread may hold the interpreter before another that waits gets it (Python's
 #: default is 5 ms). The event loop answers a cached read in tens of microseconds, but each of
@@ -86,7 +86,7 @@ def register(app: typer.Typer) -> None:
     def serve(
         host: str = typer.Option("127.0.0.1", help="Address to bind; keep 127.0.0.1 unless behind a proxy."),
         port: int = typer.Option(8000, min=0, max=65535, help="TCP port."),
-        data: Path | None = typer.Option(None, "--data", help="Data directory (default: WAVEBENCH_DATA_DIR)."),
+        data: Path | None = typer.Option(None, "--data", help=DATA_HELP),
         energy_models: Path | None = typer.Option(None, "--energy-models", help=ENERGY_MODELS_HELP),
         consumer: bool = typer.Option(True, "--consumer/--no-consumer",
                                       help="Process uploaded runs (in the server, or beside the workers)."),
@@ -96,7 +96,16 @@ def register(app: typer.Typer) -> None:
                                         help="Log every request (at info level); costs ~10 % of a cached read."),
         backlog: int = typer.Option(2048, min=1, help="Connections the kernel queues before uvicorn accepts."),
     ) -> None:
-        """Serve the leaderboard, its JSON API and the upload endpoint."""
+        """Serve the leaderboard, its JSON API and the upload endpoint.
+
+        Runs until Ctrl-C (or SIGTERM); prints nothing but uvicorn's log, so it has no --json.
+
+        Examples:
+
+          wavebench serve
+
+          wavebench serve --data data/mine --port 8080 --workers 2
+        """
         use_energy_models(energy_models)
         private_files()
         import uvicorn

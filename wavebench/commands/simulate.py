@@ -7,7 +7,8 @@ from typing import Any
 
 import typer
 
-from wavebench.options import parse_param_pairs
+from wavebench import exit_codes
+from wavebench.options import JSON_HELP, parse_param_pairs, print_json
 
 ENGINES = ("numpy", "sumo")
 
@@ -53,14 +54,20 @@ def register(app: typer.Typer) -> None:
                                     help="Runs side by side in separate processes (with several seeds)."),
         duration: float | None = typer.Option(None, "--duration", help="[s] simulated time; default warm-up + horizon."),
         plugin: list[str] = typer.Option([], "--plugin", help="Python file or module registering controllers."),
+        as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
     ) -> None:
         """Simulate SCENARIO and stream its trajectory, in the contract schema, to --out.
 
-        Prints one line per run. Examples:
+        Prints one line per run (--json: one list of runs).
 
+        Examples:
+
+        \b
           wavebench simulate ring-22-v1 -c follower-stopper -p v_des=4 -o fs.parquet
-
           wavebench simulate i210-5lane-v1 --seeds 0-4 --workers 2 -o runs/baseline.parquet
+          wavebench simulate ring-22-v1 --duration 60 -o ring.csv --json
+
+        Exit status 1 when a run fails, 2 for a usage error (unknown scenario, controller, option).
         """
         from wavebench.core.errors import WavebenchError
         from wavebench.core.scenarios import UnknownScenario, get_scenario
@@ -104,13 +111,31 @@ def register(app: typer.Typer) -> None:
             results = _in_processes(jobs, workers, label)
         else:
             results = _in_turn(jobs, label, total_s)
+        finished: list[dict] = []
         for kind, value in results:
             if kind == "bad":
                 raise typer.BadParameter(value)
             if kind == "error":
                 typer.echo(f"error: {value}", err=True)
-                raise typer.Exit(1)
-            typer.echo(_summary(value, label))
+                if as_json:
+                    print_json(finished)
+                raise typer.Exit(exit_codes.FAILED)
+            if as_json:
+                finished.append(_as_dict(value, engine))
+            else:
+                typer.echo(_summary(value, label))
+        if as_json:
+            print_json(finished)
+
+
+def _as_dict(info: Any, engine: str) -> dict:
+    """The ``--json`` item of one run."""
+    wall = float(info.wall_s)
+    return {"scenario_id": info.scenario, "engine": engine, "controller": info.controller,
+            "penetration": info.penetration, "seed": info.seed, "duration_s": info.duration,
+            "vehicles": info.vehicles, "cavs": info.cavs, "rows": info.rows, "wall_s": round(wall, 3),
+            "vehicle_updates_per_s": round(info.vehicle_updates / wall, 1) if wall > 0 else None,
+            "out": str(info.out) if info.out is not None else None}
 
 
 def _summary(info: Any, label: str) -> str:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from wavebench.options import parse_param_pairs
+from wavebench.options import JSON_HELP, parse_param_pairs
 
 
 def register(app: typer.Typer) -> None:
@@ -18,13 +18,19 @@ def register(app: typer.Typer) -> None:
         model: str = typer.Option("idm", "--model", "-m", help="Registered car-following model."),
         param: list[str] = typer.Option([], "--param", "-p", help="Model parameter override K=V (repeatable)."),
         vehicle_length: float = typer.Option(5.0, "--vehicle-length", help="[m] vehicle length for densities."),
-        as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+        as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
         plot_file: Path | None = typer.Option(None, "--plot", help="Write a plot: .png (matplotlib) or .html (Plotly)."),
     ) -> None:
         """Linear string stability of a car-following model along its equilibrium branch.
 
         Prints the equilibrium speeds [m/s] and densities [veh/km per lane] at which small
         perturbations grow into stop-and-go waves (lambda = alpha2^2 - alpha3^2 - 2 alpha1 < 0).
+
+        Examples:
+
+          wavebench stability
+
+          wavebench stability -m idm -p T=1.5 --json --plot stability.html
         """
         from wavebench.sim.car_following import MODELS, make_model_params
         from wavebench.sim.stability import analyze, plot
@@ -54,6 +60,7 @@ def register(app: typer.Typer) -> None:
 
 def _print_summary(report, plot_file: Path | None) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     console = Console()
@@ -71,5 +78,5 @@ def _print_summary(report, plot_file: Path | None) -> None:
     table.add_row("min lambda", f"{report.lam.min():.4g} 1/s^2")
     table.add_row("max |F(i omega)|", f"{report.max_amplification.max():.4f}")
     if plot_file is not None:
-        table.add_row("plot", str(plot_file))
+        table.add_row("plot", escape(str(plot_file)))
     console.print(table)

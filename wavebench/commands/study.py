@@ -8,8 +8,13 @@ from pathlib import Path
 
 import typer
 
+from wavebench import exit_codes
+from wavebench.options import DATA_HELP, JSON_HELP
+
 study_app = typer.Typer(
-    help="Parameter studies: simulate many runs, submit them through the pipeline, plot the KPIs.",
+    help=("Parameter studies: simulate many runs, submit them through the pipeline, plot the KPIs.\n\n"
+          "Example:\n\n"
+          "  wavebench study paper --quick"),
     no_args_is_help=True,
 )
 
@@ -53,12 +58,12 @@ def register(app: typer.Typer) -> None:
 @study_app.command("paper")
 def paper(
     scenario: str = typer.Option("i210-5lane-v1", "--scenario", help="Scenario id."),
-    duration: float | None = typer.Option(None, "--duration", help="\\[s] simulated time per run, warm-up "
+    duration: float | None = typer.Option(None, "--duration", help="[s] simulated time per run, warm-up "
                                           "included; default the scenario's warm-up + horizon."),
     quick: bool = typer.Option(False, "--quick", help="Warm-up + 180 s measured per run, for a first look."),
     penetrations: str = typer.Option("0.05,0.10", "--penetrations", help="CAV shares, comma-separated."),
-    v_des: str = typer.Option("3,4,5,6,7", "--v-des", help="\\[m/s] desired speeds, comma-separated."),
-    gammas: str = typer.Option("0.5,1.0", "--gammas", help="\\[1/s] IDM+R gains, comma-separated; '' for none."),
+    v_des: str = typer.Option("3,4,5,6,7", "--v-des", help="[m/s] desired speeds, comma-separated."),
+    gammas: str = typer.Option("0.5,1.0", "--gammas", help="[1/s] IDM+R gains, comma-separated; '' for none."),
     follower_stopper: bool = typer.Option(True, "--follower-stopper/--no-follower-stopper",
                                           help="Include the FollowerStopper runs."),
     workers: int | None = typer.Option(None, "--workers", min=1, help="Simulation processes; default all cores."),
@@ -67,8 +72,7 @@ def paper(
                                             help="Scheduler of an existing Dask cluster; default a local one."),
     out: Path = typer.Option(Path("study-paper"), "--out", "-o", help="Output directory (figure, table, "
                              "summary, manifest)."),
-    data: Path | None = typer.Option(None, "--data", help="Embedded pipeline's data directory "
-                                     "(default WAVEBENCH_DATA_DIR)."),
+    data: Path | None = typer.Option(None, "--data", help="Embedded pipeline's " + DATA_HELP[0].lower() + DATA_HELP[1:]),
     url: str | None = typer.Option(None, "--url", help="Submit to this server instead, e.g. http://127.0.0.1:8000."),
     token: str | None = typer.Option(None, "--token", envvar="WAVEBENCH_TOKEN", help="API token for --url."),
     seed: int | None = typer.Option(None, "--seed", min=0, help="Random seed shared by every run (default 0)."),
@@ -76,10 +80,10 @@ def paper(
                                      "baseline too, once per seed; entries.csv, the figure and the summary "
                                      "then give 95 % intervals over seeds."),
     engine: str = typer.Option("numpy", "--engine", help="numpy (built-in) or sumo (needs wavebench[sumo])."),
-    timeout: float = typer.Option(3600.0, "--timeout", min=1.0, help="\\[s] longest wait for one run's KPIs."),
+    timeout: float = typer.Option(3600.0, "--timeout", min=1.0, help="[s] longest wait for one run's KPIs."),
     keep_trajectories: bool = typer.Option(False, "--keep-trajectories",
                                            help="Keep trajectory files in --out after processing."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout."),
+    as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
 ) -> None:
     """Reproduce the seed paper's Figure 3: FollowerStopper and IDM+R over v_des and penetration.
 
@@ -87,17 +91,15 @@ def paper(
 
     Examples:
 
+    \b
       wavebench study paper --quick --data wavebench-data
-
       wavebench study paper --seeds 0-2 --workers 2 --data wavebench-data --out study-3seeds
-
       wavebench study paper --engine sumo --seeds 0,1,2 --data wavebench-data --out study-sumo
-
       wavebench study paper --url http://127.0.0.1:8000 --token $TOKEN --workers 8
-
       wavebench study paper --executor dask --dask-address tcp://scheduler:8786 --out /shared/study
     """
     from rich.console import Console
+    from rich.markup import escape
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from wavebench.core.errors import WavebenchError
@@ -148,9 +150,12 @@ def paper(
         with Progress(*columns, console=console, transient=False) as bar:
             result = run_paper_study(specs, executor=runner, target=target, out_dir=out, reporter=RichReporter(bar),
                                      timeout_s=timeout, keep_trajectories=keep_trajectories)
-    except (WavebenchError, TimeoutError) as exc:
-        console.print(f"[red]error:[/red] {getattr(exc, 'message', exc)}")
-        raise typer.Exit(1) from None
+    except TimeoutError as exc:
+        console.print(f"[red]timed out:[/red] {escape(str(exc))}")
+        raise typer.Exit(exit_codes.TIMEOUT) from None
+    except WavebenchError as exc:
+        console.print(f"[red]error:[/red] {escape(exc.message)}")
+        raise typer.Exit(exit_codes.FAILED) from None
     finally:
         runner.close()
         target.close()
@@ -173,6 +178,7 @@ def paper(
                   f"submitted, {sweep.reused} reused from the manifest); total wall time {wall:.1f} s")
     if sweep.failed:
         for e in sweep.failed:
-            console.print(f"[red]failed:[/red] {e.spec.seed_label}: {e.reasons[0]['message'] if e.reasons else e.state}")
-        raise typer.Exit(1)
+            console.print("[red]failed:[/red] " + escape(f"{e.spec.seed_label}: "
+                                                           f"{e.reasons[0]['message'] if e.reasons else e.state}"))
+        raise typer.Exit(exit_codes.FAILED)
 

@@ -13,6 +13,9 @@ from pathlib import Path
 
 import typer
 
+from wavebench import exit_codes
+from wavebench.options import JSON_HELP, print_json
+
 
 def upload_query(*, filename: str, scenario: str | None = None, controller: str | None = None,
                  penetration: float | None = None, seed: int | None = None, params: Sequence[str] = (),
@@ -78,16 +81,22 @@ def register(app: typer.Typer) -> None:
                                                                  "file's."),
         notes: str | None = typer.Option(None, "--notes", help="Free text shown with the run."),
         wait_: bool = typer.Option(False, "--wait", help="Wait until every run is processed."),
-        timeout: float = typer.Option(600.0, "--timeout", help="[s] longest wait for all runs with --wait."),
+        timeout: float = typer.Option(600.0, "--timeout", min=0.0, help="[s] longest wait for all runs with --wait."),
+        as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
     ) -> None:
         """Upload runs and print their ids, one per line (and, with --wait, their final status).
 
-        Files written by `wavebench simulate` carry their provenance, so
+        Files written by `wavebench simulate` carry their provenance, so the first example is
+        enough; a file without provenance needs --scenario and --controller. The options apply to
+        every file. Examples:
 
           wavebench submit runs/fs-seed*.parquet --token $TOKEN --wait
 
-        is enough; a file without provenance needs --scenario and --controller. The options apply
-        to every file. With --wait the exit status is 2 when a run did not end done.
+          wavebench submit run.csv --scenario ring-22-v1 --controller idm --json
+
+        Exit status: 0 every file accepted (with --wait: every run
+        done), 1 a file refused or (with --wait) a run rejected or failed, 2 a usage error, 3 --wait
+        ran out of time before every run was settled.
         """
         import time
 
@@ -98,52 +107,68 @@ def register(app: typer.Typer) -> None:
         if problems:
             for message in problems:
                 typer.echo(f"error: {message}", err=True)
-            raise typer.Exit(2)
+            raise typer.Exit(exit_codes.USAGE)
         import httpx
 
-        from wavebench.client import ApiError, Client, upload_with_progress
+        from wavebench.client import FINAL, ApiError, Client, upload_with_progress
 
         try:
             client = Client(url, token)
         except ValueError as exc:
             raise typer.BadParameter(str(exc), param_hint="--url") from None
-        accepted: list[tuple[Path, str]] = []
-        refused: list[Path] = []
+        results: list[dict] = []  # the --json document: one item per file, in order
         with client:
             for file in files:
                 query = upload_query(filename=file.name, scenario=scenario, controller=controller,
                                      penetration=penetration, seed=seed, params=param, baseline=baseline,
                                      engine=engine, notes=notes)
                 try:
-                    run_id = upload_with_progress(client, file, query)["run_id"]
+                    answer = upload_with_progress(client, file, query, progress=not as_json)
                 except ApiError as exc:
                     typer.echo(f"{file}: {exc}" if len(files) > 1 else str(exc), err=True)
-                    refused.append(file)
+                    results.append({"file": str(file), "run_id": None, "status": "refused", "error": str(exc),
+                                    "http_status": exc.status, "reasons": []})
                     continue
                 except httpx.TransportError as exc:
                     typer.echo(f"cannot reach {url}: {exc} (is `wavebench serve` running there?)", err=True)
-                    raise typer.Exit(1) from None
-                typer.echo(run_id)
-                accepted.append((file, run_id))
-            if not wait_:
-                if refused:
-                    raise typer.Exit(1)
-                return
-            deadline = time.monotonic() + timeout
-            unfinished: list[str] = []
-            for file, run_id in accepted:
-                try:
-                    run = client.wait(run_id, max(0.0, deadline - time.monotonic()))
-                except (ApiError, httpx.TransportError) as exc:
-                    run = {"status": f"unknown ({exc})"}
-                status = run.get("status")
-                typer.echo(f"{run_id} ({file.name}): {status}" if len(files) > 1 else f"status: {status}", err=True)
-                for reason in run.get("reasons", []):
-                    typer.echo(f"  - {reason.get('message')}", err=True)
-                if status != "done":
-                    unfinished.append(f"{run_id} ({file.name}: {status})")
-        if refused:
-            raise typer.Exit(1)
-        if unfinished:
-            typer.echo(f"not done: {', '.join(unfinished)}", err=True)
-            raise typer.Exit(2)
+                    raise typer.Exit(exit_codes.FAILED) from None
+                if not as_json:
+                    typer.echo(answer["run_id"])
+                results.append({"file": str(file), "run_id": answer["run_id"], "status": answer.get("status"),
+                                "error": None, "http_status": 202, "reasons": []})
+            if wait_:
+                deadline = time.monotonic() + timeout
+                for item in results:
+                    if item["run_id"] is None:
+                        continue
+                    try:
+                        run = client.wait(item["run_id"], max(0.0, deadline - time.monotonic()))
+                    except (ApiError, httpx.TransportError) as exc:
+                        run = {"status": f"unknown ({exc})"}
+                    item["status"] = run.get("status")
+                    item["reasons"] = [r.get("message") for r in run.get("reasons", [])]
+                    if not as_json:
+                        name = Path(item["file"]).name
+                        typer.echo(f"{item['run_id']} ({name}): {item['status']}" if len(files) > 1
+                                   else f"status: {item['status']}", err=True)
+                        for reason in item["reasons"]:
+                            typer.echo(f"  - {reason}", err=True)
+        if as_json:
+            print_json(results)
+        refused = [r for r in results if r["run_id"] is None]
+        if not wait_:
+            if refused:
+                raise typer.Exit(exit_codes.FAILED)
+            return
+        # still queued or processing when the wait ran out; a status that could not be read is an error
+        unsettled = [r for r in results if r["run_id"] is not None and r["status"] not in FINAL
+                     and not str(r["status"]).startswith("unknown")]
+        not_done = [r for r in results if r["run_id"] is not None and r["status"] != "done"]
+        if not_done:
+            typer.echo("not done: " + ", ".join(f"{r['run_id']} ({Path(r['file']).name}: {r['status']})"
+                                                for r in not_done), err=True)
+        if refused or len(not_done) > len(unsettled):
+            raise typer.Exit(exit_codes.FAILED)
+        if unsettled:
+            typer.echo(f"timed out after {timeout:g} s waiting for {len(unsettled)} run(s)", err=True)
+            raise typer.Exit(exit_codes.TIMEOUT)

@@ -6,13 +6,14 @@ from pathlib import Path
 
 import typer
 
-from wavebench.options import ENERGY_MODELS_HELP, private_files, use_energy_models
+from wavebench import exit_codes
+from wavebench.options import DATA_HELP, ENERGY_MODELS_HELP, private_files, use_energy_models
 
 
 def register(app: typer.Typer) -> None:
     @app.command()
     def worker(
-        data: Path | None = typer.Option(None, "--data", help="Data directory (default: WAVEBENCH_DATA_DIR)."),
+        data: Path | None = typer.Option(None, "--data", help=DATA_HELP),
         energy_models: Path | None = typer.Option(None, "--energy-models", help=ENERGY_MODELS_HELP),
         s3_endpoint: str | None = typer.Option(None, "--s3-endpoint", help="S3/SQS endpoint URL (S3 mode)."),
         bucket: str | None = typer.Option(None, "--bucket", help="Bucket name (S3 mode)."),
@@ -33,7 +34,13 @@ def register(app: typer.Typer) -> None:
         """Process uploaded runs: the embedded store's queue, or an SQS queue fed by a bucket.
 
         S3 mode is chosen by --queue-url (or WAVEBENCH_STORE=s3); other settings come from
-        WAVEBENCH_* variables.
+        WAVEBENCH_* variables. Exit status 2 for invalid settings.
+
+        Examples:
+
+        \b
+          wavebench worker --once
+          wavebench worker --queue-url $QUEUE_URL --bucket wavebench --s3-endpoint $ENDPOINT
         """
         use_energy_models(energy_models)
         private_files()
@@ -50,7 +57,7 @@ def register(app: typer.Typer) -> None:
                                      store="s3" if queue_url else None)
         except WavebenchError as exc:
             typer.echo(f"error: {exc.message}", err=True)
-            raise typer.Exit(2) from None
+            raise typer.Exit(exit_codes.USAGE) from None
         if provision:
             _provision(settings)
         from wavebench.pipeline.service import create_pipeline
@@ -105,7 +112,7 @@ def _provision(settings) -> None:
 
     if settings.store != "s3":
         typer.echo("error: --provision needs S3 mode (--queue-url or WAVEBENCH_STORE=s3)", err=True)
-        raise typer.Exit(2)
+        raise typer.Exit(exit_codes.USAGE)
     name = settings.queue_url.rstrip("/").rsplit("/", 1)[-1]
     provision(s3_client(settings), sqs_client(settings), bucket=settings.bucket, queue_name=name,
               max_receives=settings.max_receives, visibility_timeout_s=settings.visibility_timeout_s,
