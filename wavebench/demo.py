@@ -248,7 +248,8 @@ def submit_runs(scenario_id: str, url: str, token: str, pipeline, ready: Iterabl
         The run ids, in the order the trajectories came.
 
     Raises:
-        RuntimeError: a run did not end ``done`` (every run is waited for first; the message names each).
+        RuntimeError: a run ended rejected or failed (every run is waited for first; the message names each).
+        TimeoutError: a run was still queued or processing after ``timeout_s``.
     """
     existing = {r.metadata.notes: r for r in pipeline.list_runs(scenario_id=scenario_id)
                 if r.status in ("queued", "processing", "done")}
@@ -273,12 +274,17 @@ def submit_runs(scenario_id: str, url: str, token: str, pipeline, ready: Iterabl
             say(f"{item.label}: submitted as run {accepted['run_id']}")
             pending.append((item, accepted["run_id"]))
         say(f"waiting for {len(pending)} runs to be processed...")
-        failed = []
+        failed, unfinished = [], []
         for item, run_id in pending:
             result = client.wait(run_id, timeout_s)
-            if result.get("status") != "done":
+            status = result.get("status")
+            if status in ("queued", "processing"):
+                unfinished.append(f"{item.label}: run {run_id} still {status} after {timeout_s:g} s")
+            elif status != "done":
                 reasons = "; ".join(r.get("message", "") for r in result.get("reasons", []))
-                failed.append(f"{item.label}: run {run_id} ended {result.get('status')}: {reasons}")
+                failed.append(f"{item.label}: run {run_id} ended {status}: {reasons}")
     if failed:
-        raise RuntimeError("\n".join(failed))
+        raise RuntimeError("\n".join(failed + unfinished))
+    if unfinished:
+        raise TimeoutError("\n".join(unfinished))
     return [run_id for _, run_id in pending]

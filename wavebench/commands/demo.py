@@ -119,6 +119,9 @@ def register(app: typer.Typer) -> None:
                 console.print(f"Serving on {url} (Ctrl-C to stop)")
                 with contextlib.suppress(KeyboardInterrupt):
                     server.thread.join()
+        except TimeoutError as exc:
+            console.print(f"[red]error:[/] {escape(str(exc))}")
+            raise typer.Exit(exit_codes.TIMEOUT) from None
         except RuntimeError as exc:
             console.print(f"[red]error:[/] {escape(str(exc))}")
             raise typer.Exit(exit_codes.FAILED) from None
