@@ -1,24 +1,39 @@
-"""A small client of the leaderboard's HTTP API: upload a run, read it, wait for it.
+"""A small client of the leaderboard's HTTP API: upload a run, read it, wait for it, download it.
 
-`wavebench submit`, the demo and the parameter studies all talk to a server through this one
-client, so uploads are streamed and errors are read from the API's one error shape in one place.
+`wavebench submit`, `wavebench download`, the demo, the parameter studies and notebooks
+(``wavebench.Client``, docs/python.md) all talk to a server through this one client, so uploads
+and downloads are streamed and errors are read from the API's one error shape in one place.
+pandas and pyarrow are imported by the methods that return tables, not by ``import``.
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import httpx
 
 from wavebench.web.paths import API_PREFIX
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 #: Run statuses after which a run changes no more.
 FINAL = ("done", "rejected", "failed")
 
 #: [bytes] upload chunk: large enough for throughput, small enough for a smooth progress bar.
 CHUNK = 256 * 1024
+
+#: Formats a result table can be downloaded in, and their file extensions.
+TABLE_FORMATS = ("parquet", "csv", "json")
+
+#: The distribution leaderboards are ranked under by default (``wavebench.energy.distributions``;
+#: named here so that the client need not import the energy models).
+DEFAULT_DISTRIBUTION = "fleet-mix-v1"
 
 
 class ApiError(RuntimeError):
@@ -109,14 +124,145 @@ class Client:
         response = self._http.get(f"{API_PREFIX}/runs/{run_id}")
         return None if response.status_code == 404 else self._json(response)
 
-    def wait(self, run_id: str, timeout_s: float, poll_s: float = 0.5) -> dict:
+    def wait(self, run_id: str, timeout_s: float = 600.0, poll_s: float = 0.5) -> dict:
         """Poll the run until its status is final or ``timeout_s`` [s] passed; returns the run."""
         deadline = time.monotonic() + timeout_s
         while True:
             run = self.get(f"{API_PREFIX}/runs/{run_id}")
             if run.get("status") in FINAL or time.monotonic() >= deadline:
                 return run
-            time.sleep(poll_s)  # the API has no push channel; polling is its protocol
+            time.sleep(min(poll_s, max(0.0, deadline - time.monotonic())))  # polling is the API's protocol
+
+    # --- the notebook side: submit, status, tables, leaderboard -------------------------------
+
+    def submit(self, path: str | Path, *, scenario: str | None = None, controller: str | None = None,
+               params: Mapping[str, Any] | None = None, penetration: float | None = None, seed: int | None = None,
+               engine: str | None = None, notes: str | None = None, baseline: bool = False,
+               wait: bool = False, timeout_s: float = 600.0) -> dict:
+        """Upload one trajectory file; returns the 202 answer (``run_id``, ``status``, ``status_url``),
+        or with ``wait=True`` the run once its status is final (:meth:`wait`).
+
+        A file written by wavebench carries its provenance, so the metadata may be left out; a value
+        given must agree with the file.
+
+        Raises:
+            ApiError: the server refused the upload (message in the API's error shape).
+        """
+        path = Path(path)
+        query = [("filename", path.name)]
+        query += [(name, str(value)) for name, value in (("scenario_id", scenario), ("controller", controller),
+                                                         ("engine", engine), ("notes", notes)) if value]
+        if penetration is not None:
+            query.append(("penetration", repr(float(penetration))))
+        if seed is not None:
+            query.append(("seed", str(int(seed))))
+        query += [("param", f"{k}={v}") for k, v in (params or {}).items()]
+        if baseline:
+            query.append(("is_baseline", "true"))
+        accepted = self.upload(path, query)
+        return self.wait(accepted["run_id"], timeout_s) if wait else accepted
+
+    def status(self, run_id: str) -> str:
+        """The run's status: queued, processing, done, rejected or failed.
+
+        Raises:
+            ApiError: 404 for a run the server does not know.
+        """
+        return self.get(f"{API_PREFIX}/runs/{run_id}")["status"]
+
+    def tables(self, run_id: str) -> list[str]:
+        """Names of a done run's result tables (empty before it is done)."""
+        return list(self.get(f"{API_PREFIX}/runs/{run_id}").get("tables", []))
+
+    def table(self, run_id: str, name: str) -> pd.DataFrame:
+        """One result table of a done run as a pandas DataFrame (fetched as Parquet).
+
+        Raises:
+            ApiError: 404 naming the table when the run has no such table.
+        """
+        import io
+
+        import pyarrow.parquet as pq
+
+        response = self._http.get(f"{API_PREFIX}/runs/{run_id}/tables/{name}", params={"format": "parquet"})
+        if response.status_code != 200:
+            raise ApiError(response.status_code, error_text(response))
+        return pq.read_table(io.BytesIO(response.content)).to_pandas()
+
+    def download_table(self, run_id: str, name: str, dest: str | Path, format: str = "parquet") -> Path:  # noqa: A002
+        """Stream one result table to ``dest`` (a file; written whole or not at all); returns it.
+
+        Raises:
+            ApiError: no such run or table, or the run is not done.
+            ValueError: an unknown format.
+        """
+        if format not in TABLE_FORMATS:
+            raise ValueError(f"unknown format {format!r}; use one of {', '.join(TABLE_FORMATS)}")
+        dest = Path(dest)
+        with self._http.stream("GET", f"{API_PREFIX}/runs/{run_id}/tables/{name}",
+                               params={"format": format}) as response:
+            if response.status_code != 200:
+                response.read()
+                raise ApiError(response.status_code, error_text(response))
+            fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", dir=dest.parent)
+            try:
+                with os.fdopen(fd, "wb") as fh:
+                    for chunk in response.iter_bytes(CHUNK):
+                        fh.write(chunk)
+                os.replace(tmp, dest)
+            except BaseException:
+                Path(tmp).unlink(missing_ok=True)
+                raise
+        return dest
+
+    def download(self, run_id: str, tables: Sequence[str] | None = None, *, out: str | Path | None = None,
+                 format: str = "parquet") -> dict:  # noqa: A002
+        """A done run's result tables: every one, or those named in ``tables``.
+
+        Args:
+            run_id: the run.
+            tables: table names (``RunView.tables``); all of the run's when None.
+            out: a directory to write ``<table>.<format>`` files into (created if missing); without it
+                the tables are returned as DataFrames.
+            format: parquet, csv or json (files only; DataFrames are always fetched as Parquet).
+
+        Returns:
+            Table name -> DataFrame, or table name -> the file written.
+
+        Raises:
+            ApiError: an unknown run or table, or a run that is not done (404 naming its status).
+        """
+        run = self.get(f"{API_PREFIX}/runs/{run_id}")
+        if run.get("status") != "done":
+            raise ApiError(404, f"run {run_id!r} has no results (status {run.get('status')})")
+        known = list(run.get("tables", []))
+        wanted = list(tables) if tables is not None else known
+        unknown = [t for t in wanted if t not in known]
+        if unknown:
+            raise ApiError(404, f"run {run_id!r} has no table {', '.join(map(repr, unknown))}; its tables: "
+                                f"{', '.join(known)}")
+        if out is None:
+            return {name: self.table(run_id, name) for name in wanted}
+        directory = Path(out)
+        directory.mkdir(parents=True, exist_ok=True)
+        return {name: self.download_table(run_id, name, directory / f"{name}.{format}", format) for name in wanted}
+
+    def leaderboard(self, scenario: str, distribution: str = DEFAULT_DISTRIBUTION, *,
+                    rows: str = "entries") -> pd.DataFrame:
+        """A scenario's leaderboard as a DataFrame, best first.
+
+        Args:
+            scenario: scenario id.
+            distribution: vehicle distribution id it is ranked under.
+            rows: ``"entries"`` (one row per configuration; an interval ``x`` is the columns ``x.value``,
+                ``x.low``, ``x.high``, ``x.n``) or ``"runs"`` (the ranked runs' KPI rows).
+        """
+        import pandas as pd
+
+        if rows not in ("entries", "runs"):
+            raise ValueError(f"rows must be 'entries' or 'runs', got {rows!r}")
+        board = self.get(f"{API_PREFIX}/leaderboard/{scenario}", distribution=distribution)
+        return pd.json_normalize(board["entries"] if rows == "entries" else board["rows"])
 
 
 def upload_with_progress(client: Client, file: Path, query: list[tuple[str, str]], progress: bool = True) -> dict:

@@ -10,14 +10,18 @@ asynchronously first, and the leaderboard, which answers from its cache on the e
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Query, Request, Response
-from fastapi.concurrency import run_in_threadpool
+from typing import Any
 
-from wavebench.core.errors import InvalidInput
+from fastapi import APIRouter, Depends, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from fastapi.routing import APIRoute
+
+from wavebench.core.errors import InvalidInput, Problem
 from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
 from wavebench.pipeline.provenance import read_record
+from wavebench.pipeline.records import RunStatus
 from wavebench.pipeline.service import Pipeline
-from wavebench.web import plots, views
+from wavebench.web import exports, plots, views
 from wavebench.web.cache import RenderCache
 from wavebench.web.conditional import cached_response
 from wavebench.web.deps import LeaderboardCacheDep, PipelineDep, SettingsDep, WritingAdmin, WritingSubmitter
@@ -37,7 +41,7 @@ from wavebench.web.schemas import (
     RunView,
     ScenarioView,
 )
-from wavebench.web.submission import metadata_from_fields
+from wavebench.web.submission import FIELDS, metadata_from_fields
 from wavebench.web.upload import receive
 
 _AUTH = {401: {"model": ErrorResponse, "description": "no or invalid token"}}
@@ -47,16 +51,79 @@ _NOT_FOUND = {404: {"model": ErrorResponse, "description": "no such run"}}
 #: Most runs a comparison shows side by side.
 MAX_COMPARED = 6
 
+#: The upload's metadata fields as the OpenAPI document describes them (form fields, or query
+#: parameters of a raw body); one entry per name of :data:`wavebench.web.submission.FIELDS`.
+_FIELD_DOCS: dict[str, tuple[dict[str, Any], str]] = {
+    "scenario_id": ({"type": "string"}, "standard scenario id, e.g. highway-1lane-v1 (or from the file's "
+                                        "wavebench.run record)"),
+    "scenario": ({"type": "string"}, "the same as scenario_id"),
+    "controller": ({"type": "string"}, "controller name, e.g. follower-stopper"),
+    "params": ({"type": "string"}, "controller parameters as a JSON object, e.g. {\"v_des\": 5}"),
+    "param": ({"type": "array", "items": {"type": "string"}}, "one controller parameter as K=V; repeatable"),
+    "penetration": ({"type": "number", "minimum": 0, "maximum": 1}, "requested share of automated vehicles"),
+    "engine": ({"type": "string"}, "simulation engine, e.g. numpy or sumo"),
+    "engine_version": ({"type": "string"}, "version of the engine"),
+    "seed": ({"type": "integer"}, "random seed of the run"),
+    "is_baseline": ({"type": "boolean"}, "the scenario's new baseline (admin token only)"),
+    "format": ({"type": "string"}, "input format (csv, parquet, fcd-xml, ...); detected when left out"),
+    "notes": ({"type": "string"}, "free text"),
+    "filename": ({"type": "string"}, "the file's name (a label only; its extension may tell the format)"),
+}
+_FIELDS_DOCUMENTED = {name: _FIELD_DOCS[name] for name in FIELDS}  # a field without a doc fails here
+_UPLOAD_OPENAPI: dict[str, Any] = {
+    "requestBody": {"required": True, "content": {
+        "multipart/form-data": {
+            "schema": {"type": "object", "required": ["file"], "additionalProperties": False, "properties": {
+                "file": {"type": "string", "format": "binary", "description": "the trajectory file"},
+                **{name: {**schema, "description": text} for name, (schema, text) in _FIELDS_DOCUMENTED.items()},
+            }},
+        },
+        "application/octet-stream": {
+            "schema": {"type": "string", "format": "binary",
+                       "description": "the trajectory file itself; metadata in the query parameters"}},
+    }},
+    "parameters": [{"name": name, "in": "query", "required": False, "description": f"{text} (raw body only)",
+                    "schema": schema, **({"style": "form", "explode": True} if schema["type"] == "array" else {})}
+                   for name, (schema, text) in _FIELDS_DOCUMENTED.items()],
+}
+
+
+def _query_names(route: APIRoute) -> frozenset[str]:  # a few attribute reads: not worth a cache
+    names, todo = set(), [route.dependant]
+    while todo:  # the route's own query parameters and its dependencies'
+        dependant = todo.pop()
+        names.update(p.alias for p in dependant.query_params)
+        todo.extend(dependant.dependencies)
+    return frozenset(names)
+
+
+async def known_query_only(request: Request) -> None:
+    """Refuse a ``GET`` (or ``HEAD``) with query parameters its route does not take.
+
+    A misspelt filter (``?scenaro=...``) would otherwise be ignored and answer with everything.
+
+    Raises:
+        InvalidInput: naming each unknown parameter (as the problem's ``column``).
+    """
+    route = request.scope.get("route")
+    if request.method != "GET" or not isinstance(route, APIRoute):
+        return
+    unknown = sorted(set(request.query_params) - _query_names(route))
+    if unknown:
+        known = ", ".join(sorted(_query_names(route))) or "none"
+        raise InvalidInput(f"unknown query parameter(s): {', '.join(unknown)} (this endpoint takes: {known})",
+                           [Problem("unknown query parameter", column=name) for name in unknown])
+
 
 def create_router() -> APIRouter:
     """``/healthz`` and the JSON routes, all under :data:`wavebench.web.paths.API_PREFIX`."""
     router = APIRouter()
 
-    @router.get("/healthz", tags=["service"], summary="Liveness check")
+    @router.get("/healthz", tags=["service"], summary="Liveness check", dependencies=[Depends(known_query_only)])
     async def healthz() -> dict[str, str]:  # on the event loop: alive even when the thread pool is busy
         return {"status": "ok"}
 
-    api = APIRouter(prefix=API_PREFIX)
+    api = APIRouter(prefix=API_PREFIX, dependencies=[Depends(known_query_only)])
 
     @api.get("/leaderboard/{scenario_id}", tags=["leaderboard"], response_model=Leaderboard,
              responses={304: {"description": "unchanged since the ETag sent in If-None-Match"},
@@ -106,7 +173,10 @@ def create_router() -> APIRouter:
 
     @api.post(
         "/runs", status_code=202, tags=["runs"], response_model=Accepted,
-        responses={**_AUTH, 403: {"model": ErrorResponse, "description": "a baseline needs an admin token"},
+        openapi_extra=_UPLOAD_OPENAPI,
+        responses={400: {"model": ErrorResponse, "description": "invalid metadata, file name or body: the "
+                                                                "problems name each bad field"},
+                   **_AUTH, 403: {"model": ErrorResponse, "description": "a baseline needs an admin token"},
                    413: {"model": ErrorResponse, "description": "the file is over the size limit"},
                    429: {"model": ErrorResponse, "description": "over the write rate limit: see Retry-After"},
                    503: {"model": ErrorResponse, "description": "the store, queue or catalog cannot take the upload "
@@ -135,11 +205,22 @@ def create_router() -> APIRouter:
         return Accepted(run_id=record.run_id, status=record.status, status_url=status_url,
                         run_url=f"/runs/{record.run_id}")
 
-    @api.get("/runs", tags=["runs"], response_model=list[RunBrief], summary="Runs, newest first")
-    def list_runs(pipeline: PipelineDep, scenario: str | None = None, status: str | None = None,
-                  limit: int = Query(200, ge=1, le=5000)) -> list[RunBrief]:
-        records = pipeline.list_runs(scenario_id=scenario, status=status, limit=limit)
-        return [views.brief(r) for r in records]
+    @api.get("/runs", tags=["runs"], response_model=list[RunBrief], summary="Runs, newest first",
+             description=("Filtered by scenario, status and submitter, a page of `limit` runs from `offset`; "
+                          "`X-Total-Count` says how many runs match the filters in all."),
+             responses={200: {"headers": {"X-Total-Count": {
+                 "description": "runs matching the filters, over all pages", "schema": {"type": "integer"}}}}})
+    def list_runs(response: Response, pipeline: PipelineDep,
+                  scenario: str | None = Query(None, description="scenario id"),
+                  status: RunStatus | None = Query(None, description="run status"),
+                  submitter: str | None = Query(None, description="the submitting token's name"),
+                  limit: int = Query(200, ge=1, le=5000, description="most runs answered"),
+                  offset: int = Query(0, ge=0, description="runs skipped, newest first")) -> list[RunBrief]:
+        records = pipeline.list_runs(scenario_id=scenario, status=status)
+        if submitter is not None:
+            records = [r for r in records if r.metadata.submitter == submitter]
+        response.headers["X-Total-Count"] = str(len(records))
+        return [views.brief(r) for r in records[offset:offset + limit]]
 
     @api.get("/runs/{run_id}", tags=["runs"], response_model=RunView, responses=_NOT_FOUND,
              summary="A run's status (queued, processing, done, rejected with reasons) and KPIs")
@@ -205,6 +286,7 @@ def create_router() -> APIRouter:
         return views.comparison(pipeline, _run_ids(runs), distribution)
 
     plots.add_routes(api, _NOT_FOUND)
+    exports.add_routes(api, _NOT_FOUND)
     router.include_router(api)  # after /healthz: routes are matched in order
     return router
 

@@ -17,10 +17,10 @@ from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
-from starlette.types import Receive, Scope, Send
+from starlette.types import Message, Receive, Scope, Send
 
 from wavebench.pipeline.service import Pipeline, create_pipeline
-from wavebench.web import api, errors, pages, vendor
+from wavebench.web import api, apidocs, errors, pages, vendor
 from wavebench.web.auth import TokenStore
 from wavebench.web.cache import RenderCache
 from wavebench.web.fastpath import FastReads
@@ -44,10 +44,32 @@ class LeaderboardApp(FastAPI):
     fast_reads: FastReads | None = None
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and scope["method"] == "HEAD":
+            # HEAD is the GET without its body (RFC 9110, 9.3.2): every GET route answers it with
+            # the same status and headers. A copy of the scope: uvicorn reads its own to know that
+            # it must not send a body either.
+            scope, send = {**scope, "method": "GET"}, _without_body(send)
         # The fast path's stored answers carry the security headers already (conditional.wire);
         # everything FastAPI answers gets them on the way out.
         if self.fast_reads is None or not await self.fast_reads.answer(scope, send):
             await super().__call__(scope, receive, with_headers(send) if scope["type"] == "http" else send)
+
+    def openapi(self) -> dict:
+        """FastAPI's document with the error answers the app really gives (:func:`apidocs.complete`)."""
+        if self.openapi_schema is None:
+            self.openapi_schema = apidocs.complete(super().openapi())
+        return self.openapi_schema
+
+
+def _without_body(send: Send) -> Send:
+    """``send`` that keeps the response start and drops every byte of the body."""
+    async def sending(message: Message) -> None:
+        if message["type"] == "http.response.body":
+            if message.get("more_body", False):
+                return
+            message = {"type": "http.response.body", "body": b"", "more_body": False}
+        await send(message)
+    return sending
 
 
 def create_app(settings: WebSettings | None = None, pipeline: Pipeline | None = None) -> LeaderboardApp:
@@ -84,8 +106,8 @@ def create_app(settings: WebSettings | None = None, pipeline: Pipeline | None = 
         summary="Upload traffic trajectories, rank CAV controllers by fleet fuel economy, plot the waves.",
         version="1",
         lifespan=lifespan,
-        responses={400: {"model": ErrorResponse}, 404: {"model": ErrorResponse},
-                   422: {"model": ErrorResponse}},
+        docs_url=None, redoc_url=None,  # served offline, under the CSP, by wavebench.web.apidocs
+        responses={404: {"model": ErrorResponse}},
     )
     app.state.settings = settings
     app.state.pipeline = pipeline
@@ -107,5 +129,6 @@ def create_app(settings: WebSettings | None = None, pipeline: Pipeline | None = 
     app.include_router(api.create_router())
     app.include_router(pages.create_router())
     app.include_router(vendor.create_router())
+    app.include_router(apidocs.create_router())
     app.mount("/static", StaticFiles(directory=_HERE / "static"), name="static")
     return app

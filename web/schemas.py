@@ -11,13 +11,14 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field, create_model
+from pydantic import BaseModel, Field, create_model, model_validator
 
 from wavebench.core.stats import LEVEL
 from wavebench.pipeline.agreement import MIN_ENTRIES as AGREEMENT_MIN_ENTRIES
 from wavebench.pipeline.entries import CHANGES, FLAGS, MEANS
 from wavebench.pipeline.kpi_columns import BY_NAME, COLUMNS, RUN_KPI_COLUMNS
 from wavebench.pipeline.records import RunMetadata, RunStatus
+from wavebench.web.paths import API_PREFIX
 
 #: The columns an entry holds an interval for, in the registry's order: the per-run figures it
 #: averages over seeds and its changes against the baseline entry.
@@ -126,6 +127,15 @@ class RunView(BaseModel):
                                           "registry order; empty until done")
     lanes: list[int] = Field(default_factory=list, description="lane indices with a time-space diagram")
     tables: list[str] = Field(default_factory=list, description="KPI result tables of the run")
+    table_urls: dict[str, str] = Field(
+        default_factory=dict, description="each of `tables` -> its URL (GET it as Parquet, CSV or JSON: "
+                                          "?format=parquet|csv|json or the Accept header)")
+
+    @model_validator(mode="after")
+    def _link_tables(self) -> RunView:
+        # Derived from `tables`, so every view of a run (its page, compare, re-process answers) links them.
+        self.table_urls = {name: f"{API_PREFIX}/runs/{self.run_id}/tables/{name}" for name in self.tables}
+        return self
 
 
 class Accepted(BaseModel):

@@ -5,6 +5,8 @@ stored in its ready-made answers (``wavebench.web.conditional``).
   (the vendored Plotly.js and DataTables come from ``/static``); no plugins, no ``<base>``, no
   framing, forms post only here. Styles may be inline because Plotly.js writes its own
   stylesheet at run time; images may be ``data:``/``blob:`` URLs (Plotly's icons and downloads).
+  ``/docs`` and ``/redoc`` send their own policy, this one plus ``worker-src 'self' blob:`` for
+  ReDoc's search worker (:data:`wavebench.web.apidocs.DOCS_CONTENT_SECURITY_POLICY`).
 - ``X-Content-Type-Options: nosniff``: a browser never reinterprets an answer (an uploaded CSV
   served back as HTML, say).
 - ``X-Frame-Options: DENY`` for browsers that predate ``frame-ancestors``.

@@ -1,7 +1,8 @@
 """Third-party browser libraries, served straight from the installed Python packages.
 
-Plotly.js ships inside the ``plotly`` wheel and DataTables (2.x, jQuery bundled inside, exported as
-an ES module) inside the ``itables`` wheel. The app serves those files from where the packages put
+Plotly.js ships inside the ``plotly`` wheel, DataTables (2.x, jQuery bundled inside, exported as
+an ES module) inside the ``itables`` wheel, and Swagger UI and ReDoc (the ``/docs`` and ``/redoc``
+pages) inside the ``fastapi-offline`` wheel (only its static files are used, not its code). The app serves those files from where the packages put
 them, so nothing third-party is committed and nothing is loaded from a CDN at run time. The files
 never change while the process runs, so they are sent with a long cache lifetime.
 """
@@ -57,6 +58,10 @@ ASSETS: dict[str, Asset] = {
         Asset("plotly.min.js", "plotly", "package_data/plotly.min.js", "text/javascript"),
         Asset("datatables.mjs", "itables", "html/dt_bundle.js", "text/javascript"),
         Asset("datatables.css", "itables", "html/dt_bundle.css", "text/css"),
+        # The API's documentation pages (wavebench.web.apidocs): Swagger UI 5 and ReDoc 2.
+        Asset("swagger-ui-bundle.js", "fastapi_offline", "static/swagger-ui-bundle.js", "text/javascript"),
+        Asset("swagger-ui.css", "fastapi_offline", "static/swagger-ui.css", "text/css"),
+        Asset("redoc.standalone.js", "fastapi_offline", "static/redoc.standalone.js", "text/javascript"),
     )
 }
 

@@ -114,12 +114,13 @@ def test_errors_and_unusual_requests_are_left_to_the_routes(client, server, plai
         assert fast.json() == routed.json() and set(fast.json()["error"]) == {"code", "message", "problems"}
     # anything but exactly ?distribution=ID is the route's to validate (here: extra parameters)
     extra = _routed_get(client, server, f"{BOARD}?distribution=all-rav4-2019&x=1")
-    assert extra.status_code == 200 and extra.json()["distribution_id"] == "all-rav4-2019"
+    assert extra.status_code == 400 and "x" in extra.json()["error"]["message"]  # unknown parameters refused
     slash = _routed_get(client, server, f"{BOARD}/", follow_redirects=False)
     assert slash.status_code == plain.get(f"{BOARD}/", follow_redirects=False).status_code
-    before = _hits(server)
-    head = client.head(BOARD, headers=GZIP)  # only GET is answered here; the routes decide the rest
-    assert head.status_code == plain.head(BOARD, headers=GZIP).status_code and _hits(server) == before
+    head, routed_head = client.head(BOARD, headers=GZIP), plain.head(BOARD, headers=GZIP)
+    # HEAD is the GET without its body, whoever answers it
+    assert head.status_code == routed_head.status_code == 200 and head.content == b"" == routed_head.content
+    assert head.headers["etag"] == routed_head.headers["etag"]
 
 
 def _wait_for_reproduction(pipeline, run_id: str, timeout_s: float = 120.0) -> None:

@@ -1,4 +1,5 @@
-"""`wavebench kpis`: every KPI of one trajectory file, as a table or as one JSON object."""
+"""`wavebench kpis`: every KPI of one trajectory file, as a table or as one JSON object, and with
+``--out`` every result table written as files (the same files ``wavebench download`` fetches)."""
 
 from __future__ import annotations
 
@@ -20,14 +21,30 @@ def register(app: typer.Typer) -> None:
                  "Without it, the scenario of the file's provenance record; for a file without one, the "
                  "whole run and road are measured."),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON object (the summary) instead of a table."),
+        out: Path | None = typer.Option(None, "--out", "-o", file_okay=False,
+                                        help="Directory to write every result table and summary.json into "
+                                             "(created if missing)."),
+        fmt: str = typer.Option("parquet", "--format", help="Format of the tables written with --out: parquet, "
+                                                            "csv or json."),
     ) -> None:
         """Compute every KPI of one run: fuel economy per vehicle distribution, throughput, speeds,
-        safety, lane changes and more (docs/kpis.md)."""
+        safety, lane changes and more (docs/kpis.md).
+
+        Examples:
+
+          wavebench kpis ring.parquet --scenario ring-22-v1 --json
+
+          wavebench kpis ring.parquet --out ring-kpis/                 # every table as Parquet + summary.json
+
+          wavebench kpis ring.parquet --out ring-kpis/ --format csv
+        """
         from wavebench.core import provenance
         from wavebench.core.errors import WavebenchError
         from wavebench.core.scenarios import get_scenario
         from wavebench.pipeline.kpis import compute_kpis
 
+        if fmt not in ("parquet", "csv", "json"):
+            raise typer.BadParameter(f"unknown format {fmt!r}; use parquet, csv or json", param_hint="--format")
         if not file.is_file():
             typer.echo(f"error: {file}: no such file", err=True)
             raise typer.Exit(2)
@@ -51,6 +68,11 @@ def register(app: typer.Typer) -> None:
             for problem in exc.problems[:20]:
                 typer.echo(f"  {problem}", err=True)
             raise typer.Exit(1) from None
+        if out is not None:
+            from wavebench.api import write_tables
+
+            written = write_tables(result.tables, result.summary, out, fmt)
+            typer.echo(f"wrote {len(written) - 1} tables ({fmt}) and {written['summary'].name} to {out}", err=True)
         if as_json:
             typer.echo(json.dumps(result.summary, allow_nan=False))
         else:

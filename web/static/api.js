@@ -32,6 +32,38 @@ export function paramsText(params) {
   return entries.map(([k, v]) => `${k}=${v}`).join(", ");
 }
 
+// Where a problem is: "file run.csv, row 12, column speed" (the parts it has), or "".
+export function problemWhere(p) {
+  return [p.file ? `file ${p.file}` : null, p.row !== null && p.row !== undefined ? `row ${p.row}` : null,
+    p.column ? `column ${p.column}` : null].filter(Boolean).join(", ");
+}
+
+export function problemText(p) {
+  const where = problemWhere(p);
+  return where ? `${where}: ${p.message}` : String(p.message);
+}
+
+// A <ul class="error problems"> of problems ({message, file, row, column}), built as text nodes:
+// file names and messages are the submitter's and never parsed as HTML.
+export function problemList(problems) {
+  const list = document.createElement("ul");
+  list.className = "error problems";
+  for (const p of problems || []) {
+    const item = document.createElement("li");
+    item.className = "problem";
+    const where = problemWhere(p);
+    if (where) {
+      const place = document.createElement("span");
+      place.className = "where";
+      place.textContent = where;
+      item.append(place, ": ");
+    }
+    item.append(String(p.message));
+    list.append(item);
+  }
+  return list;
+}
+
 export function escapeHTML(text) {
   const div = document.createElement("div");
   div.textContent = text === null || text === undefined ? "" : String(text);

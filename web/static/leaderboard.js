@@ -8,7 +8,9 @@ const table = document.getElementById("leaderboard");
 const select = document.getElementById("distribution");
 let dataTable = null;
 
-const FLAG_COLOURS = ["red", "black"];
+// Each flag has its own colour and its own shape (filled: set; hollow: uncertain) and always its
+// words, so it is told apart without colour vision too.
+const FLAG_STYLES = [{ colour: "red", set: "▼", uncertain: "▽" }, { colour: "black", set: "◆", uncertain: "◇" }];
 
 // Cells are {display, sort}: DataTables shows one and orders by the other.
 const cell = (display, sort) => ({ display, sort: sort ?? display });
@@ -22,6 +24,11 @@ function shownParams(e) {
   // The parameters set away from the controller's defaults; the entry page lists them all.
   if (paramsText(e.params_changed)) return paramsText(e.params_changed);
   return Object.keys(e.params || {}).length ? "default parameters" : "";
+}
+
+// Names the entry the checkbox picks, so a screen reader tells each apart: "Compare idm default parameters, entry e51c…".
+function compareLabel(e) {
+  return `Compare ${[e.controller, shownParams(e)].filter(Boolean).join(" ")}, entry ${e.entry_id}`;
 }
 
 function controllerCell(e) {
@@ -44,9 +51,22 @@ function flagsCell(e, flags, threshold) {
     const words = `${f.label.toLowerCase()}${uncertain ? " (uncertain)" : ""}`;
     const title = `${f.label}: the mean change is ${set ? "below" : "above"} −${threshold} %` +
       (uncertain ? `, but its interval crosses −${threshold} %` : "");
-    return `<span class="flag flag-${f.colour}${uncertain ? " uncertain" : ""}" title="${escapeHTML(title)}">` +
-      `${set ? "▼" : "▽"} ${escapeHTML(words)}</span>`;
+    return `<span class="flag flag-${f.colour}${uncertain ? " uncertain" : ""}" data-flag="${escapeHTML(f.name)}" ` +
+      `title="${escapeHTML(title)}"><span aria-hidden="true">${set ? f.set : f.uncertain}</span> ${escapeHTML(words)}</span>`;
   }).filter(Boolean).join("<br>");
+}
+
+// The legend's flags, from the same styles as the table's: "▼ inflow drop · ◆ speed drop".
+function flagLegend(flags) {
+  const box = document.getElementById("flag-legend");
+  box.replaceChildren();
+  flags.forEach((f, i) => {
+    const mark = document.createElement("span");
+    mark.className = `flag flag-${f.colour}`;
+    mark.dataset.flag = f.name;
+    mark.textContent = `${f.set} ${f.label.toLowerCase()}`;
+    box.append(...(i ? [" · ", mark] : [mark]));
+  });
 }
 
 function baselineLine(board, rank) {
@@ -115,7 +135,8 @@ function render(board) {
   const threshold = fmt(board.drop_threshold_pct, 0);
   document.querySelectorAll(".drop-threshold").forEach((el) => { el.textContent = threshold; });
   const flags = board.columns.filter((c) => c.role === "flag")
-    .map((c, i) => ({ ...c, colour: FLAG_COLOURS[i % FLAG_COLOURS.length] }));
+    .map((c, i) => ({ ...c, ...FLAG_STYLES[i % FLAG_STYLES.length] }));
+  flagLegend(flags);
   const measured = board.columns.find((c) => c.name === "measured_penetration");
   // The ranked figure and the changes against the baseline; the entry page lists every interval.
   const shown = board.columns.filter((c) => c.role === "rank" || (c.role === "show" && c.signed));
@@ -145,7 +166,7 @@ function render(board) {
       reproductionText(e.reproduction)),
     cell(entryLink(e, "runs"), e.entry_id),
     cell(`<input type="checkbox" class="compare-pick" value="${escapeHTML(e.run_ids[0])}" ` +
-      `data-entry="${escapeHTML(e.entry_id)}" aria-label="compare">`, ""),
+      `data-entry="${escapeHTML(e.entry_id)}" aria-label="${escapeHTML(compareLabel(e))}">`, ""),
   ]);
   if (dataTable) {
     dataTable.destroy();

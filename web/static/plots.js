@@ -3,6 +3,8 @@
 const layoutBase = { margin: { l: 60, r: 20, t: 30, b: 45 }, font: { size: 12 } };
 const config = { responsive: true, displaylogo: false };
 
+export const TIMESPACE_COLORSCALE = "Viridis";
+
 export function drawTimespace(element, data, title) {
   const trace = {
     type: "heatmap",
@@ -11,8 +13,9 @@ export function drawTimespace(element, data, title) {
     z: data.speed,
     zmin: 0,
     zmax: data.speed_max,
-    // Slow (stopped in a wave) is red, free flow green, as in the paper's time-space diagrams.
-    colorscale: [[0, "#b2182b"], [0.25, "#ef8a62"], [0.5, "#fee08b"], [0.75, "#a6d96a"], [1, "#1a9850"]],
+    // Viridis: perceptually uniform and readable with any colour vision (a red-to-green scale is
+    // not): slow (stopped in a wave) is dark purple, free flow bright yellow.
+    colorscale: TIMESPACE_COLORSCALE,
     colorbar: { title: { text: "speed [m/s]" } },
     hovertemplate: "t=%{x:.0f} s<br>x=%{y:.0f} m<br>v=%{z:.1f} m/s<extra></extra>",
   };

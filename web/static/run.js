@@ -1,6 +1,6 @@
 // Run page: status, reproduction and KPIs from {API}/runs/{id}, plots from {API}/runs/{id}/plots/*,
 // beside the baseline's; links to the run's entry.
-import { API, escapeHTML, fmt, getJSON, paramsText, signed } from "/static/api.js";
+import { API, escapeHTML, fmt, getJSON, paramsText, problemList, signed } from "/static/api.js";
 import { drawFlow, drawHistograms, drawProfiles, drawRegions, drawTimespace } from "/static/plots.js";
 
 const root = document.getElementById("run");
@@ -122,7 +122,7 @@ async function follow() {
       return drawAll(run);
     }
     if (run.status === "rejected" || run.status === "failed") {
-      statusBox.innerHTML += `<ul class="error">${run.reasons.map((r) => `<li>${escapeHTML(r.message)}</li>`).join("")}</ul>`;
+      statusBox.append(problemList(run.reasons)); // each with its file, row and column
       return null;
     }
     await new Promise((resolve) => { setTimeout(resolve, POLL_MS); });
@@ -132,5 +132,8 @@ async function follow() {
 }
 
 follow().catch((error) => {
-  statusBox.innerHTML = `<span class="error">${escapeHTML(error.message)}</span>`;
+  const text = document.createElement("span");
+  text.className = "error";
+  text.textContent = error.message;
+  statusBox.replaceChildren(text);
 });

@@ -1,16 +1,11 @@
 // Submit page: multipart upload with XHR progress, then following the run's status URL.
-import { API, escapeHTML, getJSON } from "/static/api.js";
+import { API, getJSON, problemList, problemText } from "/static/api.js";
 
 const form = document.getElementById("submit-form");
 const progress = document.getElementById("upload-progress");
 const statusBox = document.getElementById("submit-status");
 const POLL_MS = 1000;
 const POLL_LIMIT = 600;
-
-function problemText(p) {
-  const where = [p.file, p.row ? `row ${p.row}` : null, p.column ? `column ${p.column}` : null].filter(Boolean);
-  return where.length ? `${where.join(", ")}: ${p.message}` : p.message;
-}
 
 function upload(data, token) {
   return new Promise((resolve, reject) => {
@@ -39,9 +34,13 @@ async function follow(accepted) {
   for (let i = 0; i < POLL_LIMIT; i += 1) {
     const run = await getJSON(accepted.status_url);
     statusBox.dataset.status = run.status;
-    statusBox.innerHTML = `Run <a id="run-link" href="${accepted.run_url}">${escapeHTML(run.run_id)}</a>: ${escapeHTML(run.status)}`;
+    const link = document.createElement("a");
+    link.id = "run-link";
+    link.href = accepted.run_url;
+    link.textContent = run.run_id;
+    statusBox.replaceChildren("Run ", link, `: ${run.status}`);
     if (run.status === "rejected" || run.status === "failed") {
-      statusBox.innerHTML += `<ul class="error">${run.reasons.map((r) => `<li>${escapeHTML(problemText(r))}</li>`).join("")}</ul>`;
+      statusBox.append(problemList(run.reasons)); // each with its file, row and column
       return;
     }
     if (run.status === "done") return;
@@ -67,6 +66,9 @@ form.addEventListener("submit", async (event) => {
     await follow(accepted);
   } catch (error) {
     statusBox.dataset.status = "error";
-    statusBox.innerHTML = `<span class="error">${escapeHTML(error.message).replaceAll("\n", "<br>")}</span>`;
+    const text = document.createElement("span");
+    text.className = "error multiline"; // one line per problem (white-space: pre-line)
+    text.textContent = error.message;
+    statusBox.replaceChildren(text);
   }
 });
