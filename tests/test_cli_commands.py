@@ -171,6 +171,16 @@ def test_energy_show_keeps_the_units_in_its_headers():
     assert "mass [kg]" in result.stdout and "human vehicles [share]" in result.stdout
 
 
+def test_kpis_keeps_the_units_in_its_table(tmp_path):
+    from wavebench.sim.run import simulate
+
+    path = tmp_path / "ring.parquet"
+    simulate("ring-22-v1", duration=320.0, out=path)
+    result = CliRunner().invoke(app, ["kpis", str(path), "--scenario", "ring-22-v1"])
+    assert result.exit_code == 0, result.output
+    assert "throughput [veh/h]" in result.stdout and "mean speed [m/s]" in result.stdout
+
+
 def test_energy_show_json_and_an_unknown_id():
     shown = CliRunner().invoke(app, ["energy", "show", "pfm-v2", "--json"])
     assert shown.exit_code == 0 and json.loads(shown.stdout)["family"] == "pfm-v2", shown.output

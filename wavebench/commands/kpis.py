@@ -10,6 +10,9 @@ from typing import Any
 
 import typer
 
+from wavebench import exit_codes
+from wavebench.options import header
+
 
 def register(app: typer.Typer) -> None:
     @app.command()
@@ -47,7 +50,7 @@ def register(app: typer.Typer) -> None:
             raise typer.BadParameter(f"unknown format {fmt!r}; use parquet, csv or json", param_hint="--format")
         if not file.is_file():
             typer.echo(f"error: {file}: no such file", err=True)
-            raise typer.Exit(2)
+            raise typer.Exit(exit_codes.USAGE)
         try:
             if scenario is None:
                 record = provenance.read(file)
@@ -55,10 +58,10 @@ def register(app: typer.Typer) -> None:
             chosen = get_scenario(scenario) if scenario else None
         except provenance.ProvenanceError as exc:
             typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(2) from None
+            raise typer.Exit(exit_codes.USAGE) from None
         except WavebenchError as exc:
             typer.echo(f"error: {exc.message}", err=True)
-            raise typer.Exit(2) from None
+            raise typer.Exit(exit_codes.USAGE) from None
         try:
             with tempfile.TemporaryDirectory(prefix="wavebench-kpis-") as tmp:
                 parquet = _as_parquet(file, Path(tmp))
@@ -67,7 +70,7 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"error: {exc.message}", err=True)
             for problem in exc.problems[:20]:
                 typer.echo(f"  {problem}", err=True)
-            raise typer.Exit(1) from None
+            raise typer.Exit(exit_codes.FAILED) from None
         if out is not None:
             from wavebench.api import write_tables
 
@@ -102,8 +105,8 @@ def _print_table(summary: dict[str, Any]) -> None:
 
     console = Console()
     fuel = Table(title="Fuel economy by vehicle distribution")
-    for header in ("distribution", "network mpg", "local mpg", "% infeasible"):
-        fuel.add_column(header, justify="right" if header != "distribution" else "left")
+    for title in ("distribution", "network mpg", "local mpg", "% infeasible"):
+        fuel.add_column(header(title), justify="right" if title != "distribution" else "left")
     for dist, mpg in summary["fuel_economy_mpg"].items():
         fuel.add_row(dist, _fmt(mpg), _fmt(summary["local_fuel_economy_mpg"].get(dist)),
                      _fmt(summary["percent_infeasible"].get(dist)))
@@ -124,7 +127,7 @@ def _print_table(summary: dict[str, Any]) -> None:
         ("rows", summary["n_rows"]),
     )
     for name, value in rows:
-        flow.add_row(name, _fmt(value))
+        flow.add_row(header(name), _fmt(value))
     console.print(flow)
     window = summary["window"]
     console.print(
