@@ -1,8 +1,9 @@
 """The floor plan's rules that import-linter cannot see (``make lint-imports`` checks the floors).
 
 An import inside a function hides a dependency from a reader and, between our own modules, is the
-usual way an import circle is kept open. So only the command line imports our own modules inside
-functions (each command loads what it runs, so ``wavebench --help`` stays fast), and an import of
+usual way an import circle is kept open. So only the front doors import our own modules inside
+functions: the command line (each command loads what it runs, so ``wavebench --help`` stays fast)
+and the notebook API (``import wavebench`` loads nothing heavy until a function is called); and an import of
 another package inside a function (a heavy or optional one: libsumo, dask, matplotlib, boto3) says
 why in a comment on its line or on the line above its block of imports.
 """
@@ -16,8 +17,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE_DIRS: dict[str, str] = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
 
-#: Modules whose functions may import our own modules: the commands people run.
-LAZY_OWN_IMPORTS = ("wavebench.cli", "wavebench.commands")
+#: Modules whose functions may import our own modules: the commands people run, the options they
+#: share, and the notebook API (``wavebench`` itself, whose names come from ``wavebench.api``).
+LAZY_OWN_IMPORTS = ("wavebench.cli", "wavebench.commands", "wavebench.options", "wavebench.api")
+
+
+def _front_door(name: str) -> bool:
+    return name == "wavebench" or name.startswith(LAZY_OWN_IMPORTS)
 
 
 def _modules() -> list[tuple[str, Path]]:
@@ -71,7 +77,7 @@ def test_every_module_is_found() -> None:
 def test_no_own_import_inside_a_function_below_the_command_line() -> None:
     offenders = []
     for name, path in _modules():
-        if name.startswith(LAZY_OWN_IMPORTS):
+        if _front_door(name):
             continue
         for stmt in _function_imports(path):
             if _imported(stmt).split(".")[0] == "wavebench" or (isinstance(stmt, ast.ImportFrom) and stmt.level):
@@ -82,7 +88,7 @@ def test_no_own_import_inside_a_function_below_the_command_line() -> None:
 def test_a_lazy_import_of_another_package_says_why() -> None:
     offenders = []
     for name, path in _modules():
-        if name.startswith(LAZY_OWN_IMPORTS):
+        if _front_door(name):
             continue
         lines = path.read_text().splitlines()
         for stmt in _function_imports(path):

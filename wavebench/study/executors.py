@@ -102,7 +102,7 @@ class DaskExecutor:
     def __init__(self, address: str | None = None, workers: int | None = None) -> None:
         # dask.distributed takes ~1 s to import; only the dask executor needs it.
         try:
-            from distributed import Client, LocalCluster
+            from distributed import Client, LocalCluster  # ~1 s to import, the dask executor only
         except ModuleNotFoundError:
             raise InvalidInput("the dask executor needs dask.distributed: pip install 'wavebench[study]'") from None
 

@@ -73,7 +73,7 @@ def write_png(entries: pd.DataFrame, path: Path, scenario_id: str) -> Path:
     """Draw the figure of the entries table with matplotlib into ``path`` (PNG, 150 dpi)."""
     # matplotlib takes ~0.5 s to import; only figure writing needs it.
     try:
-        import matplotlib
+        import matplotlib  # ~0.5 s to import; figure writing only
     except ModuleNotFoundError:
         raise InvalidInput("the study's figure needs matplotlib: pip install 'wavebench[study]'") from None
 
