@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import multiprocessing
-import os
 import shutil
 import subprocess
 import sys
@@ -44,7 +43,7 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_web import SCENARIO, Load, _free_port, build_store, parse_wrk  # noqa: E402
+from bench_web import SCENARIO, Load, build_store, parse_wrk, start_server  # noqa: E402
 from trajectories import road_wave, write  # noqa: E402  (tests/web, put on the path by bench_web)
 
 from wavebench.energy.distributions import DISTRIBUTIONS  # noqa: E402
@@ -65,30 +64,6 @@ delay = function()
   return %d
 end
 """
-
-
-def start_server(data_dir: Path, workers: int = 1) -> tuple[subprocess.Popen, str]:
-    """``wavebench serve`` with its consumer on a free loopback port (``--workers``: see serve)."""
-    port = _free_port()
-    exe = Path(sys.executable).with_name("wavebench")
-    env = {**os.environ, "LIBSUMO_AS_TRACI": "quiet", "WAVEBENCH_REPRODUCE": "false"}
-    proc = subprocess.Popen([str(exe), "serve", "--port", str(port), "--data", str(data_dir), "--log-level", "warning",
-                             "--workers", str(workers)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    line = proc.stdout.readline()
-    if "leaderboard on" not in line:
-        proc.kill()
-        raise SystemExit(f"server did not start: {line}{proc.stderr.read()}")
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            httpx.get(f"{url}/healthz", timeout=2).raise_for_status()
-            return proc, url
-        except httpx.TransportError:
-            time.sleep(0.1)
-    proc.kill()
-    raise SystemExit("server did not answer within 60 s")
 
 
 def _probe_loop(url: str, paths: list[str], every_s: float, stop, started, conn) -> None:
@@ -216,7 +191,7 @@ class Uploaders:
                         break
                     time.sleep(0.5)  # as `wavebench submit --wait` polls
 
-    def run(self, n: int) -> concurrent.futures.Future:
+    def run(self, n: int) -> list[concurrent.futures.Future]:
         pool = concurrent.futures.ThreadPoolExecutor(n)
         futures = [pool.submit(self._one, k) for k in range(n)]
         pool.shutdown(wait=False)
@@ -272,7 +247,7 @@ def main() -> None:
         files = []
         for k in range(5):
             files.append(write(road_wave(SCENARIO, amplitude=1.0 + 0.5 * k, spacing=60.0), Path(tmp) / f"up{k}.parquet"))
-        proc, url = start_server(data, args.workers)
+        proc, url = start_server(data, workers=args.workers, consumer=True)
         try:
             runs = httpx.get(f"{url}/api/v1/runs", timeout=30).json()
             board = f"/api/v1/leaderboard/{SCENARIO}"

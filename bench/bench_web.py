@@ -128,13 +128,17 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(data_dir: Path, fast_reads: bool = True, workers: int = 1) -> tuple[subprocess.Popen, str]:
-    """``wavebench serve`` on a free loopback port; ``fast_reads=False`` turns off web/fastpath.py."""
+def start_server(data_dir: Path, fast_reads: bool = True, workers: int = 1,
+                 consumer: bool = False) -> tuple[subprocess.Popen, str]:
+    """``wavebench serve`` on a free loopback port; ``fast_reads=False`` turns off web/fastpath.py,
+    ``consumer`` runs the queue consumer beside it (re-simulation checks off)."""
     port = _free_port()
     exe = Path(sys.executable).with_name("wavebench")
-    env = {**os.environ, "LIBSUMO_AS_TRACI": "quiet", "WAVEBENCH_FAST_READS": str(fast_reads).lower()}
-    proc = subprocess.Popen([str(exe), "serve", "--port", str(port), "--data", str(data_dir), "--no-consumer",
-                             "--workers", str(workers), "--log-level", "warning"], stderr=subprocess.PIPE, stdout=subprocess.PIPE,
+    env = {**os.environ, "LIBSUMO_AS_TRACI": "quiet", "WAVEBENCH_FAST_READS": str(fast_reads).lower(),
+           "WAVEBENCH_REPRODUCE": "false"}
+    proc = subprocess.Popen([str(exe), "serve", "--port", str(port), "--data", str(data_dir),
+                             "--consumer" if consumer else "--no-consumer", "--workers", str(workers),
+                             "--log-level", "warning"], stderr=subprocess.PIPE, stdout=subprocess.PIPE,
                             text=True, env=env)
     line = proc.stdout.readline()  # printed just before uvicorn binds
     if "leaderboard on" not in line:

@@ -6,11 +6,11 @@ cache: the store's status, metadata and result objects are the truth, and
 swapped in by :meth:`Catalog.replace_with`).
 
 Reads never wait on writes. SQLite's write-ahead log lets readers go on while a writer (this
-process's, a worker's, a ``reprocess``) holds the write lock, so every read runs on a connection of
-its own thread, never on the writer's, and never behind the writer's lock: a write waiting up to
-``write_timeout_s`` for another process to let go of the database holds up only itself. A write
-that still finds the database locked raises :class:`wavebench.core.errors.Unavailable` (a 503)
-and changes nothing. The revision (:meth:`Catalog.revision`), which every cached read checks on
+process's, a worker's, a ``reprocess``) holds the write lock, so every read runs on a reader
+connection of its own (a pool, one per read in flight), never on the writer's and never behind the
+writer's lock: a write waiting up to ``write_timeout_s`` for another process to let go of the
+database holds up only itself. A write that still finds the database locked raises
+:class:`wavebench.core.errors.Unavailable` (a 503) and changes nothing. The revision (:meth:`Catalog.revision`), which every cached read checks on
 the event loop, comes from one connection that waits at most :data:`REVISION_TIMEOUT_S`; when
 even that cannot read (another process holds the database in exclusive locking mode), the last
 revision read is the answer, so cached pages and JSON keep being served as they were.
@@ -78,31 +78,35 @@ class Catalog:
         if "reproduction" not in {r["name"] for r in self._con.execute(self._sql["columns"])}:
             self._con.execute("ALTER TABLE runs ADD COLUMN reproduction TEXT")  # a catalog from an older version
         self._lock = threading.Lock()  # the writer's
-        self._local = threading.local()  # each thread's reader
-        self._readers: list[sqlite3.Connection] = []
+        self._idle: list[sqlite3.Connection] = []  # readers not in use (list pop/append are atomic)
+        self._readers: list[sqlite3.Connection] = []  # every reader made, to close
         self._readers_lock = threading.Lock()
         self._revision_con = _reader(self.path, REVISION_TIMEOUT_S)
         self._revision_lock = threading.Lock()
         self._last_revision: int | None = None
         self._rankings: dict[str, int] = {}  # ranking revision per scenario, read at _last_revision
 
-    def _reader(self) -> sqlite3.Connection:
-        con = getattr(self._local, "con", None)
-        if con is None:
-            con = self._local.con = _reader(self.path, READ_TIMEOUT_S)
+    def _take_reader(self) -> sqlite3.Connection:
+        try:
+            return self._idle.pop()
+        except IndexError:  # as many readers as reads at once, made on demand
+            con = _reader(self.path, READ_TIMEOUT_S)
             with self._readers_lock:
                 self._readers.append(con)
-        return con
+            return con
 
     def _exec(self, name: str, params: dict | None = None):
-        """Run a read statement on this thread's reader."""
+        """Run a read statement on a reader of its own (never the writer's connection)."""
+        con = self._take_reader()
         try:
-            return self._reader().execute(self._sql[name], params or {}).fetchall()
+            return con.execute(self._sql[name], params or {}).fetchall()
         except sqlite3.OperationalError as exc:
             if _busy(exc):
                 raise Unavailable(f"the catalog ({self.path.name}) is locked by another process; retry shortly",
                                   retry_after_s=READ_TIMEOUT_S) from None
             raise
+        finally:
+            self._idle.append(con)
 
     def _write(self, names: tuple[str, ...], params: dict) -> None:
         """Run write statements in one transaction on the writer."""
@@ -331,3 +335,4 @@ class Catalog:
             for con in self._readers:
                 con.close()
             self._readers.clear()
+            self._idle.clear()

@@ -35,6 +35,13 @@ SCENARIO = "highway-1lane-v1"
 #: Upload limit of the test server [bytes]: small, so the 413 test needs only a small body.
 MAX_UPLOAD = 16 * 1024 * 1024
 
+#: Debian's Chromium, headless, without the background services this machine's closed network refuses.
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
+#: [ms] Playwright's default wait in the browser tests.
+TIMEOUT_MS = 30_000
+
 
 @dataclass
 class Seeded:
@@ -135,6 +142,17 @@ def server(settings, pipeline, seeded) -> Server:
     with serving(app) as url:
         yield Server(url=url, admin_token=admin, submit_token=submitter, seeded=seeded, data_dir=settings.data_dir,
                      app=app)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Headless Chromium driven by Playwright, one per test module."""
+    from playwright.sync_api import sync_playwright  # only the browser tests load Playwright
+
+    with sync_playwright() as pw:
+        chromium = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield chromium
+        chromium.close()
 
 
 @pytest.fixture()

@@ -23,6 +23,7 @@ from playwright.sync_api import sync_playwright
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+from conftest import CHROMIUM, CHROMIUM_ARGS
 from processes import serve_process  # noqa: E402
 from trajectories import road_wave, write  # noqa: E402
 
@@ -33,9 +34,6 @@ pytestmark = pytest.mark.browser
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = "highway-1lane-v1"
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
 DEADLINE_S = 180.0
 SCALE = 1.25  # the lab's sedan burns 25 % more than the 2023 compact sedan when cruising
 LAB = "lab-sedan"

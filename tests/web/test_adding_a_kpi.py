@@ -27,6 +27,7 @@ from playwright.sync_api import sync_playwright
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+from conftest import CHROMIUM, CHROMIUM_ARGS
 from processes import serve_process  # noqa: E402
 from trajectories import road_wave, write  # noqa: E402
 
@@ -38,9 +39,6 @@ pytestmark = pytest.mark.browser
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = "highway-1lane-v1"
 NEW = "max_speed_m_per_s"
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
 DEADLINE_S = 120.0
 
 #: The one SQL change: a column of the relation the run's KPI row comes from.

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import SCENARIO
-from playwright.sync_api import expect, sync_playwright
+from conftest import SCENARIO, TIMEOUT_MS
+from playwright.sync_api import expect
 from recorded import AGREEMENT, AGREEMENT_SCENARIO, record_run
 
 from wavebench.sim.run import simulate
@@ -22,19 +22,8 @@ from wavebench.web.paths import API_PREFIX
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
 SHOTS = Path(__file__).resolve().parents[2] / "artifacts" / "screenshots"
-TIMEOUT_MS = 30_000
 
-
-@pytest.fixture(scope="module")
-def browser():
-    with sync_playwright() as pw:
-        chromium = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield chromium
-        chromium.close()
 
 
 @pytest.fixture()

@@ -10,27 +10,16 @@ import httpx
 import pyarrow as pa
 import pyarrow.csv as pacsv
 import pytest
-from conftest import SCENARIO
-from playwright.sync_api import expect, sync_playwright
+from conftest import SCENARIO, TIMEOUT_MS
+from playwright.sync_api import expect
 
 from wavebench.sim.trajectory import read_table
 from wavebench.web.paths import API_PREFIX
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
-TIMEOUT_MS = 30_000
 HOSTILE = "<b>fast</b>"  # a speed that is not a number, and would be bold if parsed as HTML
 
-
-@pytest.fixture(scope="module")
-def browser():
-    with sync_playwright() as pw:
-        chromium = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield chromium
-        chromium.close()
 
 
 def _page(browser, server, width: int = 1400, height: int = 1000):
