@@ -32,6 +32,10 @@ def test_the_consumer_runs_beside_the_server_at_lower_priority_and_dies_with_it(
         (server,) = [p for p in psutil.process_iter(["cmdline"])
                      if p.info["cmdline"] and "serve" in p.info["cmdline"] and str(tmp_path / "data") in p.info["cmdline"]]
         consumer = _consumer_of(server)
+        # The consumer lowers its own priority as its command starts: wait for that, boundedly.
+        deadline = time.monotonic() + 60
+        while consumer.nice() != server.nice() + 10 and time.monotonic() < deadline:
+            time.sleep(0.05)
         assert consumer.nice() == server.nice() + 10
         os.kill(server.pid, signal.SIGKILL)
         server.wait(30)
