@@ -39,6 +39,7 @@ from wavebench.pipeline.settings import (
     MAX_DECOMPRESSED_BYTES,
     MAX_LINE_BYTES,
     MAX_ROWS,
+    MAX_TIME_STEPS,
     MAX_VEHICLES,
     MAX_XML_DEPTH,
     PipelineSettings,
@@ -122,6 +123,8 @@ class ReadLimits:
         max_rows: [rows] most data rows (``<vehicle>`` records of SUMO XML).
         max_vehicles: [vehicles] most distinct vehicle ids (checked by the validator).
         max_xml_depth: [elements] deepest element nesting of an XML file.
+        max_time_steps: [elements] most elements other than vehicle records (``<timestep>``
+            mostly) of an XML file.
     """
 
     max_line_bytes: int = MAX_LINE_BYTES
@@ -130,6 +133,7 @@ class ReadLimits:
     max_rows: int = MAX_ROWS
     max_vehicles: int = MAX_VEHICLES
     max_xml_depth: int = MAX_XML_DEPTH
+    max_time_steps: int = MAX_TIME_STEPS
 
     @classmethod
     def of(cls, settings: PipelineSettings | None) -> ReadLimits:
@@ -200,7 +204,7 @@ class _FcdHandlers:
         self.time: str | None = None
         self.records: list[FcdRecord] = []
         self.count = 0  # <vehicle> records so far
-        self.elements = 0  # elements of any kind so far
+        self.others = 0  # elements other than <vehicle> so far
         self.last_event = 0  # [bytes] offset of the latest element start or end
         parser.StartElementHandler = self.start
         parser.EndElementHandler = self.end
@@ -220,10 +224,12 @@ class _FcdHandlers:
     def start(self, tag: str, attrs: dict[str, str]) -> None:
         self._event()
         self.depth += 1
-        self.elements += 1
-        if self.elements > 2 * self._limits.max_rows:  # empty time steps cost time too, without rows
-            raise LimitExceeded(self._file, f"has more than 2 × max_rows = {2 * self._limits.max_rows} XML elements "
-                                            f"(max_rows = {self._limits.max_rows})")
+        if tag != "vehicle":
+            self.others += 1
+            if self.others > self._limits.max_time_steps:  # empty time steps cost time too, without rows
+                raise LimitExceeded(self._file, f"<{tag}> at {self._where()}: more than max_time_steps = "
+                                                f"{self._limits.max_time_steps} <timestep> (or other non-vehicle) "
+                                                "elements")
         if self.depth > self._limits.max_xml_depth:
             raise LimitExceeded(self._file, f"<{tag}> at {self._where()} is nested {self.depth} elements deep, "
                                             f"more than max_xml_depth = {self._limits.max_xml_depth}")

@@ -457,9 +457,13 @@ class Pipeline:
                       self.deps.job_delay_s)
         return [r.run_id for r in stale]
 
-    def _server_consumer(self) -> Worker:
+    def _server_consumer(self, housekeeping: bool = True) -> Worker:
         """The consumer of a server: stale runs queued for re-processing first
-        (:meth:`queue_stale`), unfinished uploads recovered at start and as it goes."""
+        (:meth:`queue_stale`), unfinished uploads recovered at start and as it goes. Without
+        ``housekeeping`` it only consumes (the other consumers of a server that has several:
+        one of them does the housekeeping)."""
+        if not housekeeping:
+            return Worker(self.queue, self.deps, self.settings)
         with contextlib.suppress(Exception):  # the store may be away: the loop tries again
             self.recover_uploads()
         self.queue_stale()
@@ -474,10 +478,12 @@ class Pipeline:
                 self._consumer = self._server_consumer()
                 self._consumer.start()
 
-    def consume(self, *, once: bool = False, max_messages: int | None = None, threads: int | None = None) -> int:
+    def consume(self, *, once: bool = False, max_messages: int | None = None, threads: int | None = None,
+                housekeeping: bool = True) -> int:
         """Consume the queue in this thread as a server's consumer would (``wavebench serve`` runs
-        this in a process of its own); returns the number of messages handled."""
-        return self._server_consumer().run(once=once, max_messages=max_messages, threads=threads)
+        this in processes of their own, ``settings.server_consumers`` of them, one with
+        ``housekeeping``); returns the number of messages handled."""
+        return self._server_consumer(housekeeping).run(once=once, max_messages=max_messages, threads=threads)
 
     def stop_consumer(self, timeout_s: float = 30.0) -> None:
         """Stop the background consumer, waiting at most ``timeout_s`` [s] for the current message."""

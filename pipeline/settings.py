@@ -33,6 +33,10 @@ MAX_VEHICLES = 1_000_000
 #: Default of ``max_xml_depth``: SUMO's FCD XML nests three deep (``fcd-export`` > ``timestep`` >
 #: ``vehicle``); 16 leaves room for wrappers and is nowhere near a nesting bomb.
 MAX_XML_DEPTH = 16
+#: Default of ``max_time_steps``: a day at SUMO's finest common step (0.1 s) is 864 000 steps.
+#: Empty ``<timestep/>`` elements cost parse time without adding rows (about 3 µs each), so
+#: this bounds an FCD file of nothing but steps to a few seconds.
+MAX_TIME_STEPS = 1_000_000
 
 # S3's bucket naming rules, minus the rarely used dotted form.
 _BUCKET = re.compile(r"^[a-z0-9][a-z0-9-]{1,61}[a-z0-9]$")
@@ -66,6 +70,9 @@ class PipelineSettings(BaseSettings):
             ``MAX_ROWS``.
         max_vehicles: [vehicles] most distinct vehicle ids a trajectory may have; reading stops
             at the chunk that passes it and rejects the run. Default ``MAX_VEHICLES``.
+        max_time_steps: [steps] most ``<timestep>`` elements (empty ones included) and other
+            elements that are not vehicle records a SUMO FCD XML file may have; the other formats'
+            time steps are rows, bounded by ``max_rows``. Default ``MAX_TIME_STEPS``.
         max_xml_depth: [elements] deepest nesting of elements in a SUMO FCD XML file; a deeper
             element rejects the run. Default ``MAX_XML_DEPTH``. (A DOCTYPE or entity declaration
             is always refused: SUMO never writes one.)
@@ -77,6 +84,12 @@ class PipelineSettings(BaseSettings):
         wait_time_s: [s] long-polling wait of one receive (SQS allows at most 20).
         poll_interval_s: [s] how often waits re-check state written by other processes.
         worker_threads: receive loops of one worker process.
+        receive_batch: messages one receive loop takes at once (1 to 10). With 1, the default,
+            a slow run holds up only the loop handling it: a loop handles its batch in order, so
+            with more each run would also wait for the ones received before it.
+        server_consumers: consumer processes ``wavebench serve`` starts beside the server (each
+            handles one run at a time): with two, one slow or hostile run never holds up the
+            others, and on an idle machine two runs are processed side by side.
         reproduce: re-simulate every done run whose provenance allows it and compare its KPIs
             (:mod:`wavebench.pipeline.reproduce`); on by default.
         lease_s: [s] a consumer holds the messages it received for this long and extends the
@@ -113,12 +126,15 @@ class PipelineSettings(BaseSettings):
     max_rows: int = Field(default=MAX_ROWS, ge=1)
     max_vehicles: int = Field(default=MAX_VEHICLES, ge=1)
     max_xml_depth: int = Field(default=MAX_XML_DEPTH, ge=3, le=1000)
+    max_time_steps: int = Field(default=MAX_TIME_STEPS, ge=2)
     max_receives: int = Field(default=5, ge=1, le=1000)
     visibility_timeout_s: int = Field(default=300, ge=1, le=43200)
     retry_delay_s: int = Field(default=2, ge=0, le=43200)
     wait_time_s: int = Field(default=5, ge=0, le=20)
     poll_interval_s: float = Field(default=0.25, gt=0, le=60)
     worker_threads: int = Field(default=1, ge=1, le=64)
+    receive_batch: int = Field(default=1, ge=1, le=10)
+    server_consumers: int = Field(default=2, ge=1, le=64)
     reproduce: bool = True
     lease_s: int = Field(default=30, ge=3, le=43200)
     max_backoff_s: float = Field(default=30.0, gt=0, le=900)

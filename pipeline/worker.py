@@ -40,7 +40,10 @@ from wavebench.pipeline.handlers import handler
 
 log = logging.getLogger(__name__)
 
-#: Messages taken per receive (SQS's maximum batch).
+#: Most messages one receive may take (SQS's maximum batch); ``settings.receive_batch`` says how
+#: many a loop takes. The default, 1, keeps every run off the lease of another: a loop holding a
+#: batch handles it in order, so each run would wait behind the slow ones before it while other
+#: loops and processes sat idle.
 BATCH = 10
 
 #: Failed attempts in a row (receives, or store checks) after which a ``once`` consumer gives up.
@@ -75,11 +78,12 @@ class Worker:
         self.deps = deps
         self.settings = settings
         self.max_backoff_s = float(settings.max_backoff_s)
+        self.batch = min(BATCH, settings.receive_batch)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._outage = threading.Event()  # the store did not answer after a failed message
 
-    def poll_once(self, *, wait_s: float | None = None, max_messages: int = BATCH) -> int:
+    def poll_once(self, *, wait_s: float | None = None, max_messages: int | None = None) -> int:
         """One receive and its handling; returns the number of messages received.
 
         Raises:
@@ -87,6 +91,7 @@ class Worker:
                 the messages not handled yet are offered again after a backoff.
         """
         wait = self.settings.wait_time_s if wait_s is None else wait_s
+        max_messages = self.batch if max_messages is None else max_messages
         # A short visibility timeout (tests, impatient deployments) shortens the lease too.
         lease_s = min(self.settings.lease_s, self.settings.visibility_timeout_s)
         messages = self.queue.receive(max_messages, wait_s=wait, visibility_s=lease_s)
@@ -207,7 +212,7 @@ class Worker:
         while not self._stop.is_set() and counter.error is None:
             if deadline is not None and time.monotonic() >= deadline:
                 return
-            left = counter.left()
+            left = counter.left(self.batch)
             if left <= 0:
                 return
             wait = self.settings.wait_time_s if max_wait_s is None else min(max_wait_s, self.settings.wait_time_s)
@@ -342,9 +347,9 @@ class _Counter:
         self.error: Exception | None = None
         self._lock = threading.Lock()
 
-    def left(self) -> int:
+    def left(self, batch: int) -> int:
         with self._lock:
-            return BATCH if self.limit is None else min(BATCH, self.limit - self.value)
+            return batch if self.limit is None else min(batch, self.limit - self.value)
 
     def add(self, n: int) -> None:
         with self._lock:

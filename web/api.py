@@ -42,7 +42,7 @@ from wavebench.web.schemas import (
     ScenarioView,
 )
 from wavebench.web.submission import FIELDS, metadata_from_fields
-from wavebench.web.upload import receive
+from wavebench.web.upload import receive, upload_slots
 
 _AUTH = {401: {"model": ErrorResponse, "description": "no or invalid token"}}
 _ADMIN = {**_AUTH, 403: {"model": ErrorResponse, "description": "the token is not an admin token"}}
@@ -194,10 +194,13 @@ def create_router() -> APIRouter:
                      principal: WritingSubmitter) -> Accepted:
         upload = await receive(request, pipeline, settings.max_upload_bytes)
         try:
-            upload.spool.flush()
-            found = await run_in_threadpool(read_record, upload.spool.path, upload.filename or "the upload")
-            metadata = metadata_from_fields(upload.fields, upload.filename, principal, found)
-            record = await run_in_threadpool(pipeline.submit_spool, upload.spool, metadata)
+            # Receiving waits on the client, so it takes no turn (a slow client holds none up);
+            # checking and storing are the work the turns bound.
+            async with upload_slots(request.app, settings.uploads_at_once):
+                upload.spool.flush()
+                found = await run_in_threadpool(read_record, upload.spool.path, upload.filename or "the upload")
+                metadata = metadata_from_fields(upload.fields, upload.filename, principal, found)
+                record = await run_in_threadpool(pipeline.submit_spool, upload.spool, metadata)
         finally:
             upload.close()
         status_url = f"{API_PREFIX}/runs/{record.run_id}"

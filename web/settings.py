@@ -23,6 +23,10 @@ class WebSettings(PipelineSettings):
         write_limit_per_minute_token, write_limit_per_minute_address: writes (uploads and admin
             actions) a token, and a client address, may make per minute (:mod:`wavebench.web.ratelimit`;
             0: no limit).
+        uploads_at_once: received uploads checked and stored at the same time; more wait their
+            turn (receiving the body takes none: a slow client holds no turn). The provenance
+            check and the store write of an upload run on threads that take the interpreter in
+            turns with the event loop, so fifty at once made every read wait behind fifty threads.
     """
 
     run_consumer: bool = True
@@ -30,3 +34,4 @@ class WebSettings(PipelineSettings):
     fast_reads: bool = True
     write_limit_per_minute_token: int = Field(default=120, ge=0)
     write_limit_per_minute_address: int = Field(default=600, ge=0)
+    uploads_at_once: int = Field(default=4, ge=1, le=1024)

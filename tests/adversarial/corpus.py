@@ -28,6 +28,7 @@ LIMITS = {
     "max_columns": 32,
     "max_rows": 60_000,
     "max_vehicles": 400,
+    "max_time_steps": 40_000,
     "max_xml_depth": 8,
 }
 
@@ -190,8 +191,8 @@ CASES: list[Case] = [
          Rejected((f"more than max_rows = {_ROWS} lines after the header",))),
     Case("xml-empty-steps-over-max_rows", "a bomb of empty time steps has no rows, yet costs time to parse",
          "steps.xml.gz", lambda: gzip.compress(fcd_xml(steps=1).replace(
-             b"</fcd-export>", b'<timestep time="0.40"/>' * (2 * _ROWS) + b"</fcd-export>")),
-         Rejected((f"more than 2 \u00d7 max_rows = {2 * _ROWS} XML elements",))),
+             b"</fcd-export>", b'<timestep time="0.40"/>' * (_L["max_time_steps"] + 1) + b"</fcd-export>")),
+         Rejected((f"more than max_time_steps = {_L['max_time_steps']} <timestep>",))),
     Case("parquet-rows-over-max_rows", "a Parquet footer says its row count: refused before any row is read",
          "long.parquet", lambda: parquet(small_table(rows=_ROWS + 2)),
          Rejected((f"has {_ROWS + 2} data rows, more than max_rows = {_ROWS}",))),

@@ -42,7 +42,8 @@ def test_a_killed_worker_gives_its_whole_batch_back_within_the_lease(tmp_path) -
     pipeline.close()
 
     env = {k: v for k, v in os.environ.items() if not k.startswith("WAVEBENCH_")}
-    env |= {"WAVEBENCH_LEASE_S": str(LEASE_S), "WAVEBENCH_REPRODUCE": "false"}
+    # Batches of 10: the victim leases every queued run, not only the one it is held on.
+    env |= {"WAVEBENCH_LEASE_S": str(LEASE_S), "WAVEBENCH_REPRODUCE": "false", "WAVEBENCH_RECEIVE_BATCH": "10"}
     fifo = tmp_path / "hold"
     os.mkfifo(fifo)
     # The hold hook stops the first worker right after it claimed its first run of the batch.

@@ -1,13 +1,17 @@
 """`wavebench serve`: the leaderboard web service, with the queue consumer beside it.
 
-The consumer runs in a process of its own (``wavebench worker --server-consumer``), started and
+The consumers run in processes of their own (``wavebench worker --server-consumer``), started and
 stopped with the server, at a lower CPU priority (nice +10): validating, converting and scoring a
 run takes seconds of CPU, which in the server's process would hold the interpreter and the cores
 away from the readers (a burst of 50 uploads used to push the p99 of cached reads past half a
-second). On Linux it is also told to stop when the server dies, however it dies.
+second). On Linux each is also told to stop when the server dies, however it dies. There are
+``--consumers`` of them (setting ``server_consumers``, default 2), each handling one run at a
+time: a slow or hostile run holds up only its own consumer, and two runs are processed side by
+side when the cores are idle. The first one also does the housekeeping (stale runs queued for
+re-processing, unfinished uploads recovered).
 
-With ``--workers N`` (N > 1) uvicorn runs N server processes on one socket; the one consumer
-process still processes every run exactly once. Each
+With ``--workers N`` (N > 1) uvicorn runs N server processes on one socket; the consumers
+still process every run exactly once. Each
 worker's leaderboard cache is validated against the catalog's revision on every request (SQLite's
 ``data_version`` moves when another process commits), so a run finished by the consumer, or a
 baseline changed through another worker, shows in every worker at once.
@@ -53,9 +57,10 @@ def worker_app():
     return app
 
 
-def start_consumer(data_dir: Path) -> subprocess.Popen:
+def start_consumer(data_dir: Path, *, housekeeping: bool = True) -> subprocess.Popen:
     """``wavebench worker --server-consumer`` on ``data_dir`` (settings from the environment)."""
     return subprocess.Popen([sys.executable, "-m", "wavebench.cli", "worker", "--server-consumer",
+                             "--housekeeping" if housekeeping else "--no-housekeeping",
                              "--parent", str(os.getpid()), "--data", str(data_dir)])
 
 
@@ -91,6 +96,9 @@ def register(app: typer.Typer) -> None:
         consumer: bool = typer.Option(True, "--consumer/--no-consumer",
                                       help="Process uploaded runs (in the server, or beside the workers)."),
         workers: int = typer.Option(1, min=1, help="Server processes sharing the socket."),
+        consumers: int | None = typer.Option(None, min=1, max=64,
+                                             help="Consumer processes, each processing one run at a time "
+                                                  "(default WAVEBENCH_SERVER_CONSUMERS or 2)."),
         log_level: str = typer.Option("info", help="uvicorn log level."),
         access_log: bool = typer.Option(False, "--access-log/--no-access-log",
                                         help="Log every request (at info level); costs ~10 % of a cached read."),
@@ -131,7 +139,8 @@ def register(app: typer.Typer) -> None:
         os.environ["WAVEBENCH_RUN_CONSUMER"] = "false"
         create_pipeline(settings).close()  # the data directory's stores exist before either starts
         _drop_orphan_spools(settings.data_dir / "spool")
-        proc = start_consumer(settings.data_dir) if consumer else None
+        n_consumers = (consumers or settings.server_consumers) if consumer else 0
+        procs = [start_consumer(settings.data_dir, housekeeping=k == 0) for k in range(n_consumers)]
         try:
             if workers == 1:
                 def factory():
@@ -143,5 +152,8 @@ def register(app: typer.Typer) -> None:
             else:
                 uvicorn.run("wavebench.commands.serve:worker_app", factory=True, workers=workers, **server)
         finally:
-            if proc is not None:
+            for proc in procs:
+                if proc.poll() is None:
+                    proc.send_signal(signal.SIGINT)  # all of them finish their runs at once
+            for proc in procs:
                 stop_consumer(proc)

@@ -28,6 +28,9 @@ def register(app: typer.Typer) -> None:
         server_consumer: bool = typer.Option(False, "--server-consumer", hidden=True,
                                              help="Run as `serve`'s consumer: queue stale runs first and "
                                                   "recover unfinished uploads as it goes, at a lower priority."),
+        housekeeping: bool = typer.Option(True, "--housekeeping/--no-housekeeping", hidden=True,
+                                          help="As `serve`'s consumer: also queue stale runs and recover uploads "
+                                               "(one consumer of a server does)."),
         parent: int | None = typer.Option(None, "--parent", hidden=True,
                                           help="Process id of the server this consumer serves: stop with it."),
     ) -> None:
@@ -68,7 +71,8 @@ def register(app: typer.Typer) -> None:
         typer.echo(f"wavebench worker: consuming {where}", err=True)
         try:
             if server_consumer:
-                handled = pipeline.consume(once=once, max_messages=max_messages, threads=threads)
+                handled = pipeline.consume(once=once, max_messages=max_messages, threads=threads,
+                                           housekeeping=housekeeping)
             else:
                 handled = Worker(pipeline.queue, pipeline.deps, settings).run(once=once, max_messages=max_messages,
                                                                                  threads=threads)
