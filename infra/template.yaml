@@ -162,6 +162,7 @@ Resources:
           WAVEBENCH_REGION: {Ref: "AWS::Region"}
           WAVEBENCH_DATA_DIR: /tmp/wavebench
           WAVEBENCH_MAX_RECEIVES: {Ref: MaxReceiveCount}
+          WAVEBENCH_STORE_TRAJECTORIES: "true"  # Athena's trajectories table reads them
       Events:
         RunsQueueMessages:
           Type: SQS

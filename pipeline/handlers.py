@@ -335,8 +335,10 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
             nothing = measures_nothing(con, str(parquet), result.summary, metadata.filename)
             if nothing:
                 raise TrajectoryError(nothing.message, [nothing])
-            per_sample = Path(tmp, "trajectories.parquet")
-            write_trajectory_energy(con, per_sample)
+            per_sample = None
+            if deps.settings.store_trajectories:
+                per_sample = Path(tmp, "trajectories.parquet")
+                write_trajectory_energy(con, per_sample)
         finally:
             con.close()
         ev, qv = result.energy_version, result.query_version
@@ -348,8 +350,9 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
         # Tables first, summary last, status after: readers only look once the status says done.
         written: list[str] = []
         try:
-            written.append(layout.result(keys.TRAJECTORIES, ev, qv))
-            deps.store.put_file(written[-1], per_sample)
+            if per_sample is not None:
+                written.append(layout.result(keys.TRAJECTORIES, ev, qv))
+                deps.store.put_file(written[-1], per_sample)
             for name, table in tables.items():
                 written.append(layout.result(name, ev, qv))
                 deps.store.write_parquet(written[-1], table)
@@ -371,6 +374,33 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
         deps.states.purge(layout)
         return "deleted"
     return "done"
+
+
+def derive_trajectories(deps: Deps, scenario_id: str, run_id: str, dest: Path) -> int:
+    """Write a done run's per-sample result (the ``trajectories`` table: its trajectory with the
+    energy columns) to ``dest`` from its raw upload, as processing would have stored it with
+    ``store_trajectories``; returns the rows written.
+
+    Raises:
+        NotFound: the run's raw trajectory is not in the store.
+    """
+    layout = keys.RunKeys(scenario_id, run_id)
+    raw = [o.key for o in deps.store.list(layout.raw_prefix) if keys.is_trajectory_name(o.key.rsplit("/", 1)[-1])]
+    if not raw:
+        raise NotFound(f"run {run_id!r} has no raw trajectory in the store to derive its trajectories from")
+    metadata = RunMetadata.model_validate(json.loads(deps.store.get_bytes(layout.metadata)))
+    with tempfile.TemporaryDirectory(prefix="wavebench-derive-") as tmp:
+        src = Path(tmp, keys.TRAJECTORY_STEM + keys.trajectory_suffix(raw[0]))
+        deps.store.download(raw[0], src)
+        parquet = Path(tmp, "converted.parquet")
+        deps.convert(src, parquet, source_id=run_id, run_id=run_id, fmt=metadata.format,
+                     limits=ReadLimits.of(deps.settings))
+        con = duckdb.connect()
+        try:
+            deps.compute(parquet, get_scenario(scenario_id), con=con)
+            return write_trajectory_energy(con, dest)
+        finally:
+            con.close()
 
 
 def _check_provenance(src: Path, metadata: RunMetadata) -> None:

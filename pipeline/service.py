@@ -14,11 +14,14 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import tempfile
 import threading
 import time
+from pathlib import Path
 from typing import BinaryIO
 
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from wavebench.core.errors import Conflict, InvalidInput, NotFound, Problem, WavebenchError
 from wavebench.core.scenarios import SCENARIOS
@@ -27,6 +30,7 @@ from wavebench.pipeline import events, jobs, jobstate, keys
 from wavebench.pipeline import leaderboard as ranking
 from wavebench.pipeline.entries import rank_entries
 from wavebench.pipeline.factories import build_parts
+from wavebench.pipeline.handlers import derive_trajectories
 from wavebench.pipeline.provenance import read_record, resolve
 from wavebench.pipeline.records import RunMetadata, RunRecord, new_run_id
 from wavebench.pipeline.reprocess import Target, reprocess_runs, select_targets, selection
@@ -303,8 +307,25 @@ class Pipeline:
         layout = keys.RunKeys(record.metadata.scenario_id, run_id)
         key = layout.result(name, record.energy_version, record.query_version)
         if not keys.is_key_segment(name) or not self.store.exists(key):
+            if name == keys.TRAJECTORIES and name in self.table_names(run_id):  # not kept: derive it
+                with tempfile.TemporaryDirectory(prefix="wavebench-derive-") as tmp:
+                    self.derive_trajectories(run_id, Path(tmp, "trajectories.parquet"))
+                    return pq.read_table(Path(tmp, "trajectories.parquet"))
             raise NotFound(f"run {run_id!r} has no table {name!r}")
         return self.store.read_parquet(key)
+
+    def derive_trajectories(self, run_id: str, dest: Path) -> int:
+        """Write a done run's ``trajectories`` table (per sample, with the energy columns) to
+        ``dest``, recomputed from its raw upload (a store without ``store_trajectories`` keeps
+        none); returns the rows written.
+
+        Raises:
+            NotFound: unknown run, not done, or its raw upload is gone.
+        """
+        record = self.get_run(run_id)
+        if record.status != "done":
+            raise NotFound(f"run {run_id!r} has no results (status {record.status})")
+        return derive_trajectories(self.deps, record.metadata.scenario_id, run_id, Path(dest))
 
     def table_names(self, run_id: str) -> list[str]:
         """Names of the KPI result tables of a done run (empty when not done)."""

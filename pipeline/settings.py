@@ -106,6 +106,11 @@ class PipelineSettings(BaseSettings):
         energy_models: directory of extra energy-model family files (``WAVEBENCH_ENERGY_MODELS``),
             read when the process starts (``wavebench.energy.families``); every process that
             computes or serves results must see the same one.
+        store_trajectories: keep each run's per-sample result (its trajectory with the energy
+            columns, the ``trajectories`` table, as large as the upload) in the store, as Athena's
+            ``trajectories`` table needs (the SAM template turns it on). Off, the default, a run
+            stores its KPI tables only and ``trajectories`` is derived from the raw upload when
+            it is downloaded (about a run's processing time).
         hold_fifo: test hook: after claiming a run the handler blocks reading this FIFO until its
             writer closes it, so a test can kill a worker mid-run deterministically.
     """
@@ -140,6 +145,7 @@ class PipelineSettings(BaseSettings):
     max_backoff_s: float = Field(default=30.0, gt=0, le=900)
     catalog_write_timeout_s: float = Field(default=10.0, gt=0, le=600)
     reproduce_delay_s: int = Field(default=60, ge=0, le=900)
+    store_trajectories: bool = False
     hold_fifo: Path | None = None
     energy_models: Path | None = None
 

@@ -231,7 +231,7 @@ def table_key(pipeline: Pipeline, run_id: str, name: str) -> str:
         raise NotFound(f"run {run_id!r} has no table {name!r}; its tables: {', '.join(known)}")
     key = keys.RunKeys(record.metadata.scenario_id, run_id).result(name, record.energy_version,
                                                                    record.query_version)
-    if not pipeline.store.exists(key):
+    if not pipeline.store.exists(key) and name != keys.TRAJECTORIES:  # trajectories may be derived
         raise NotFound(f"run {run_id!r} has no table {name!r} stored")
     return key
 
@@ -239,19 +239,26 @@ def table_key(pipeline: Pipeline, run_id: str, name: str) -> str:
 class _Opened:
     """A stored table as a local file: the object itself on a local store, a temporary copy otherwise."""
 
-    def __init__(self, pipeline: Pipeline, key: str) -> None:
+    def __init__(self, pipeline: Pipeline, key: str, run_id: str) -> None:
         store = pipeline.store
         self._tmp: Path | None = None
-        if not store.remote and hasattr(store, "root"):
+        if not store.remote and hasattr(store, "root") and store.exists(key):
             self.path = Path(store.root, *key.split("/"))
-        else:
-            spool = Path(pipeline.settings.data_dir) / "spool"
-            spool.mkdir(parents=True, exist_ok=True)
-            fd, name = tempfile.mkstemp(prefix="export-", suffix=".parquet", dir=spool)
-            with open(fd, "wb"):
-                pass
-            self._tmp = self.path = Path(name)
-            store.download(key, self.path)
+            return
+        spool = Path(pipeline.settings.data_dir) / "spool"
+        spool.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(prefix="export-", suffix=".parquet", dir=spool)
+        with open(fd, "wb"):
+            pass
+        self._tmp = self.path = Path(name)
+        try:
+            if store.exists(key):
+                store.download(key, self.path)
+            else:  # the per-sample table of a store that keeps KPI tables only (table_key)
+                pipeline.derive_trajectories(run_id, self.path)
+        except BaseException:
+            self.close()
+            raise
 
     def close(self) -> None:
         if self._tmp is not None:
@@ -274,7 +281,7 @@ def _stream(opened: _Opened, fmt: str) -> Iterator[bytes]:
 def table_response(pipeline: Pipeline, run_id: str, name: str, fmt: str) -> StreamingResponse:
     """The streamed answer for one table in one format (errors raised before anything is sent)."""
     key = table_key(pipeline, run_id, name)
-    opened = _Opened(pipeline, key)
+    opened = _Opened(pipeline, key, run_id)
     try:
         if fmt != "parquet":
             pq.ParquetFile(opened.path)  # a broken object is a 500 now, not a cut-off body

@@ -289,7 +289,9 @@ def test_worker_killed_mid_run_is_redelivered_and_completes_once(local_settings,
         run = pipeline.get_run(record.run_id)
         assert run.status == "done" and run.attempts == 2
         tables = [k.split("/")[1] for k in result_objects(pipeline.store, record.run_id)]
-        assert len(tables) == len(set(tables)) == len(run.summary and pipeline.table_names(record.run_id)) + 1
+        # Once each: every listed table but the derived trajectories, and the summary.
+        assert len(tables) == len(set(tables)) == len(run.summary and pipeline.table_names(record.run_id))
+        assert "trajectories" not in tables and keys.SUMMARY in tables
         assert pipeline.queue.counts() == {"visible": 0, "in_flight": 0, "dead": 0}
         assert len(pipeline.leaderboard("ring-22-v1")) == 1
     finally:
