@@ -21,6 +21,7 @@ import dataclasses
 import json
 import logging
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -313,25 +314,46 @@ def measures_nothing(con, parquet: str, summary: dict, filename: str) -> Problem
                    f"plus horizon)", file=filename, column="time_step")
 
 
+class Stages:
+    """[s] wall time of each stage of a run's processing, in order (kept in its status object as
+    ``stages_s`` and printed in the worker's line for the run)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def end(self, name: str) -> None:
+        """The stage ``name`` ends now (it began when the previous one ended)."""
+        now = time.perf_counter()
+        self.seconds[name] = self.seconds.get(name, 0.0) + now - self._last
+        self._last = now
+
+
 def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, metadata_raw: dict,
                        trajectory_key: str) -> str:
+    stages = Stages()
     with tempfile.TemporaryDirectory(prefix="wavebench-run-") as tmp:
         # A fixed name with the key's validated extension: the client's file name never becomes
         # a path (it may hold separators, control characters or be too long for the disk).
         # Problems found under it are renamed to the submitter's name (process_run).
         src = Path(tmp, keys.TRAJECTORY_STEM + keys.trajectory_suffix(trajectory_key))
         deps.store.download(trajectory_key, src)
+        stages.end("download")
         _check_provenance(src, metadata)
+        stages.end("provenance")
         parquet = Path(tmp, "converted.parquet")
         report = deps.convert(src, parquet, source_id=layout.run_id, run_id=layout.run_id, fmt=metadata.format,
                               limits=ReadLimits.of(deps.settings))
+        stages.end("validate+convert")
         scenario = get_scenario(layout.scenario_id)
         con = duckdb.connect()
         try:
             misfit = scenario_fit(con, str(parquet), scenario, getattr(report, "step", None), metadata.filename)
             if misfit:
                 raise TrajectoryError(f"{metadata.filename}: the trajectory does not fit scenario {scenario.id}", misfit)
+            stages.end("scenario fit")
             result = deps.compute(parquet, scenario, con=con)
+            stages.end("energy+kpis")
             nothing = measures_nothing(con, str(parquet), result.summary, metadata.filename)
             if nothing:
                 raise TrajectoryError(nothing.message, [nothing])
@@ -339,6 +361,7 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
             if deps.settings.store_trajectories:
                 per_sample = Path(tmp, "trajectories.parquet")
                 write_trajectory_energy(con, per_sample)
+            stages.end("per-sample export")
         finally:
             con.close()
         ev, qv = result.energy_version, result.query_version
@@ -361,9 +384,11 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
         except BaseException:  # e.g. a full disk or a cut connection half-way: leave no partial results
             _remove_quietly(deps.store, written)
             raise
+        stages.end("results")
     deps.states.done(doc, metadata_raw, summary=result.summary, kpi_rows=rows, energy_version=ev,
                      query_version=qv, tables=[keys.TRAJECTORIES, *tables],
-                     reproduction=reproduce.pending() if deps.reproduce else reproduce.turned_off())
+                     reproduction=reproduce.pending() if deps.reproduce else reproduce.turned_off(),
+                     stages_s=stages.seconds)
     if deps.reproduce:
         queue_reproduction(layout.scenario_id, layout.run_id, deps)
     if metadata.is_baseline and not deps.store.exists(keys.baseline_key(layout.scenario_id)):

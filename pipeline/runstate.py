@@ -181,9 +181,14 @@ class RunStates:
         return self._write(doc, metadata)
 
     def done(self, doc: dict, metadata: dict, *, summary: dict, kpi_rows: list[dict], energy_version: str,
-             query_version: str, tables: list[str], reproduction: dict | None = None) -> dict:
+             query_version: str, tables: list[str], reproduction: dict | None = None,
+             stages_s: dict[str, float] | None = None) -> dict:
+        """Record a run as done; ``stages_s`` ([s] per stage of its processing) is kept in the
+        status object only (``stages_s``), not in the catalog."""
         doc = dict(doc, status="done", reasons=[], energy_version=energy_version, query_version=query_version,
                    tables=sorted(tables), reproduction=reproduction)
+        if stages_s is not None:
+            doc["stages_s"] = {k: round(v, 3) for k, v in stages_s.items()}
         return self._write(doc, metadata, summary=summary, kpi_rows=kpi_rows)
 
     def set_reproduction(self, run_id: str, result: dict) -> None:

@@ -20,7 +20,8 @@ and carries on by itself when the endpoint is back; only a ``once`` consumer (a 
 after :data:`MAX_CONSECUTIVE_ERRORS` failed attempts in a row.
 
 Every handled message leaves one log line (logger ``wavebench.pipeline.worker``, level INFO):
-``run <id> <outcome> in <s> s (<kind>, receive <n>)``, the outcome being ``done``, ``rejected``,
+``run <id> <outcome> in <s> s (<kind>, receive <n>)`` (a processed upload's line ends with the seconds
+of each stage, as its status object's ``stages_s`` has them), the outcome being ``done``, ``rejected``,
 ``failed`` (the run failed on its last receive, or cannot be recomputed), ``retry`` (it failed
 and its message comes back), ``current`` (settled before: a redelivered message, nothing done
 again), ``waiting`` (its other raw object's event will process it), ``skipped`` (someone else
@@ -126,29 +127,31 @@ class Worker:
             lease.settle(m.receipt, self._quietly, self.queue.change_visibility, m.receipt, delay)
         kind, run_id = describe(m.body)
         if run_id is not None:
-            outcome = self._outcome(run_id, kind, ok, m.receive_count, since)
-            log.info("run %s %s in %.2f s (%s, receive %d)", run_id, outcome, time.monotonic() - started, kind,
-                     m.receive_count)
+            outcome, doc = self._outcome(run_id, kind, ok, m.receive_count, since)
+            stages = (doc or {}).get("stages_s") if outcome == "done" and kind == "upload" else None
+            log.info("run %s %s in %.2f s (%s, receive %d%s)", run_id, outcome, time.monotonic() - started, kind,
+                     m.receive_count, "".join(f"; {k} {v:.2f} s" for k, v in (stages or {}).items()))
         else:
             log.debug("message %s (%s) handled in %.2f s", m.message_id, kind, time.monotonic() - started)
         return ok
 
-    def _outcome(self, run_id: str, kind: str, ok: bool, receive_count: int, since: float) -> str:
+    def _outcome(self, run_id: str, kind: str, ok: bool, receive_count: int, since: float) -> tuple[str, dict | None]:
+        """The outcome word of the run's log line, and its status document when read."""
         if not ok:
-            return "failed" if receive_count >= self.settings.max_receives else "retry"
+            return ("failed" if receive_count >= self.settings.max_receives else "retry"), None
         if kind == jobs.REPRODUCE:
-            return "done"  # the re-simulation's own outcome is in the run's status
+            return "done", None  # the re-simulation's own outcome is in the run's status
         try:
             doc = self.deps.states.current(run_id)
         except Exception:  # the line is bookkeeping; the message was handled
-            return "handled"
+            return "handled", None
         status = (doc or {}).get("status")
         if status in ("done", "rejected", "failed"):
             # Settled before this message was taken up: a redelivery, nothing was done again.
-            return "current" if _written_before(doc, since) else status
+            return ("current" if _written_before(doc, since) else status), doc
         if status is None:
-            return "deleted" if self._deleted(run_id) else "waiting"
-        return "waiting" if status == "queued" else "skipped"
+            return ("deleted" if self._deleted(run_id) else "waiting"), doc
+        return ("waiting" if status == "queued" else "skipped"), doc
 
     def _deleted(self, run_id: str) -> bool:
         try:

@@ -152,7 +152,15 @@ def test_the_worker_logs_one_line_per_run(pipeline, make_ring_csv: Callable[...,
         final = [line for line in mine if f" {outcome} in " in line]
         assert len(final) == 1, lines
         seconds = float(final[0].split(" in ")[1].split(" s ")[0])
-        assert 0 < seconds < 120 and "(upload, receive 1)" in final[0]
+        assert 0 < seconds < 120 and "(upload, receive 1" in final[0]
+    # A done run's line ends with its stages, which add up to at most its time.
+    done_line = next(line for line in lines if line.startswith(f"run {ids['good']} done in "))
+    stages = dict(part.rsplit(" ", 2)[:2] for part in done_line.rstrip(")").split("; ")[1:])
+    assert {"download", "validate+convert", "energy+kpis", "results"} <= set(stages), done_line
+    total = float(done_line.split(" in ")[1].split(" s ")[0])
+    assert 0 < sum(float(v) for v in stages.values()) <= total + 0.01
+    status = json.loads(pipeline.store.get_bytes(keys.status_key(ids["good"])))
+    assert set(status["stages_s"]) == set(stages)
 
     # The same event again (SQS delivers at least once): the run is not done a second time.
     caplog.clear()
