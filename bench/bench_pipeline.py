@@ -1,8 +1,10 @@
-"""Pipeline benchmark: upload-to-results latency of an I-210-sized run, and runs per minute with a
-queue of 20 runs, on the embedded default and on a moto S3/SQS server over HTTP.
+"""Pipeline benchmark: upload-to-leaderboard latency of the simulator's full I-210 run through a real
+``wavebench serve`` over loopback HTTP (embedded default, and a moto S3 + SQS server), with the
+seconds of each stage, and runs per minute with a queue of 20 runs.
 
-The baseline, measured in the same run, is the bare work of a run: converting the file
-(``convert_to_parquet``) plus ``compute_kpis`` on it. Ratios show what storage, events, queueing
+The latency's baseline, measured in the same run, is the bare KPI time: ``compute_kpis`` on the
+converted file (the issue's goal: upload to leaderboard within 2x of it embedded, 3x on S3 + SQS).
+The throughput's is converting a file plus ``compute_kpis`` on it. Ratios show what storage, events, queueing
 and result writing add on top.
 
     .venv/bin/python bench/bench_pipeline.py            # full: I-210-sized latency run
@@ -12,7 +14,9 @@ and result writing add on top.
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
 import sys
 import tempfile
 import threading
@@ -23,6 +27,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from wavebench.pipeline import keys  # noqa: E402
 from wavebench.pipeline.records import RunMetadata  # noqa: E402
 from wavebench.pipeline.service import create_pipeline  # noqa: E402
 
@@ -153,53 +158,135 @@ def moto_settings(endpoint: str, data_dir: Path) -> PipelineSettings:
     return base.model_copy(update={"queue_url": res.queue_url})
 
 
+def simulated_i210(path: Path, duration_s: float | None) -> int:
+    """The simulator's own I-210 run (FollowerStopper at 5 %), as ``wavebench simulate`` writes it."""
+    cmd = [str(Path(sys.executable).with_name("wavebench")), "simulate", "i210-5lane-v1", "-c", "follower-stopper",
+           "--penetration", "0.05", "-p", "v_des=5", "--out", str(path)]
+    if duration_s is not None:
+        cmd += ["--duration", str(duration_s)]
+    subprocess.run(cmd, check=True, capture_output=True)
+    return pq.read_metadata(path).num_rows
+
+
+def http_latency(settings_env: dict[str, str], data_dir: Path, path: Path, read_status,
+                 warm: tuple[Path, str]) -> tuple[float, float, dict]:
+    """[s] upload-to-done of one run through a real ``wavebench serve`` over loopback HTTP, [s] of
+    its upload (until the 202), and the seconds of each processing stage (its ``stages_s``).
+    The ``warm`` run (file, scenario) goes first, untimed: the consumers have started and
+    imported what they use when the timed upload begins."""
+    from bench_web import start_server
+
+    from wavebench.client import Client
+    from wavebench.web.auth import TokenStore
+
+    data_dir.mkdir(parents=True, exist_ok=True)
+    token = TokenStore.in_data_dir(data_dir).create("bench", admin=False)
+    saved = {k: os.environ.get(k) for k in settings_env}
+    os.environ.update(settings_env)
+    try:
+        proc, url = start_server(data_dir, consumer=True)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    try:
+        with Client(url, token, timeout_s=1800) as client:
+            first = client.submit(warm[0], scenario=warm[1], controller="idm", wait=True, timeout_s=600)
+            assert first["status"] == "done", first
+            t0 = time.perf_counter()
+            accepted = client.submit(path)
+            uploaded = time.perf_counter() - t0
+            run = client.wait(accepted["run_id"], timeout_s=1800, poll_s=0.05)
+            total = time.perf_counter() - t0
+            assert run["status"] == "done", run
+            return total, uploaded, read_status(accepted["run_id"]).get("stages_s", {})
+    finally:
+        proc.terminate()
+        proc.wait(60)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="a 300 s road run instead of the full 1920 s")
+    parser.add_argument("--quick", action="store_true", help="a 900 s I-210 run instead of the full horizon")
     parser.add_argument("--queue", type=int, default=20, help="runs in the throughput queue")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="wavebench-bench-") as tmpdir:
         tmp = Path(tmpdir)
         big_scenario = "i210-5lane-v1"
         big = tmp / "i210.parquet"
-        rows = synthetic_road_run(big, big_scenario, duration_s=300.0 if args.quick else None)
+        rows = simulated_i210(big, 900.0 if args.quick else None)
         small_scenario = "highway-1lane-v1"
         small = [tmp / f"hw{k}.parquet" for k in range(args.queue)]
         for k, p in enumerate(small):
             synthetic_road_run(p, small_scenario, duration_s=900.0, seed=k)
         small_rows = pq.read_metadata(small[0]).num_rows
-        print(f"I-210-sized run: {rows:,} rows ({big.stat().st_size / 1e6:.1f} MB Parquet); "
-              f"queue: {args.queue} single-lane highway runs of {small_rows:,} rows")
+        print(f"I-210 run of the simulator: {rows:,} rows ({big.stat().st_size / 1e6:.1f} MB Parquet, "
+              f"{big.stat().st_size / rows:.1f} B/sample); queue: {args.queue} single-lane highway runs of "
+              f"{small_rows:,} rows")
 
         bare(small[0], small_scenario, tmp)  # warm imports and DuckDB before timing anything
-        t_bare_big = bare(big, big_scenario, tmp)
+        converted = tmp / "converted.parquet"
+        t_convert, _ = timed(convert_to_parquet, big, converted)
+        t_kpis = min(timed(compute_kpis, converted, get_scenario(big_scenario))[0] for _ in range(2))
         t_bare_small = bare(small[0], small_scenario, tmp)
-        print(f"baseline convert+compute_kpis: I-210 {t_bare_big:.2f} s; highway run {t_bare_small:.2f} s "
-              f"= {60.0 / t_bare_small:.1f} runs/min")
+        print(f"bare: I-210 compute_kpis {t_kpis:.2f} s (convert_to_parquet {t_convert:.2f} s); "
+              f"highway convert+compute_kpis {t_bare_small:.2f} s = {60.0 / t_bare_small:.1f} runs/min")
 
-        results = {}
-        p = create_pipeline(PipelineSettings(data_dir=tmp / "embedded", wait_time_s=1))
-        try:
-            p.start_consumer()
-            latency(p, small[0], small_scenario)  # warm the pipeline's own code paths too
-            results["embedded"] = (latency(p, big, big_scenario), runs_per_minute(p, small, small_scenario))
-        finally:
-            p.close()
+        base_env = {"WAVEBENCH_REPRODUCE": "false"}
+        local_dir = tmp / "embedded-http"
+
+        def local_status(run_id: str) -> dict:
+            (found,) = (local_dir / "store").glob(f"*/status/run={run_id}.json")
+            return json.loads(found.read_text())
+
+        latencies = {"embedded (HTTP)": http_latency(base_env, local_dir, big, local_status,
+                                                    (small[1], small_scenario))}
 
         server, endpoint = start_moto()
         try:
-            p = create_pipeline(moto_settings(endpoint, tmp / "moto"))
+            settings = moto_settings(endpoint, tmp / "moto-http")
+            moto_env = base_env | {"WAVEBENCH_STORE": "s3", "WAVEBENCH_BUCKET": settings.bucket,
+                                   "WAVEBENCH_S3_ENDPOINT_URL": endpoint, "WAVEBENCH_QUEUE_URL": settings.queue_url,
+                                   "WAVEBENCH_WAIT_TIME_S": "1"}
+            reader = create_pipeline(settings)
+            try:
+                latencies["moto S3+SQS (HTTP)"] = http_latency(
+                    moto_env, tmp / "moto-http", big,
+                    lambda run_id: json.loads(reader.store.get_bytes(keys.status_key(run_id))),
+                    (small[1], small_scenario))
+            finally:
+                reader.close()
+
+            throughput = {}
+            p = create_pipeline(PipelineSettings(data_dir=tmp / "embedded", wait_time_s=1, reproduce=False))
             try:
                 p.start_consumer()
-                results["moto S3+SQS"] = (latency(p, big, big_scenario), runs_per_minute(p, small, small_scenario))
+                latency(p, small[0], small_scenario)  # warm the pipeline's own code paths too
+                throughput["embedded"] = runs_per_minute(p, small, small_scenario)
+            finally:
+                p.close()
+            p = create_pipeline(moto_settings(endpoint, tmp / "moto").model_copy(update={"reproduce": False}))
+            try:
+                p.start_consumer()
+                throughput["moto S3+SQS"] = runs_per_minute(p, small, small_scenario)
             finally:
                 p.close()
         finally:
             server.stop()
 
-        for name, (lat, rpm) in results.items():
-            print(f"{name:12s} latency {lat:7.2f} s  ({lat / t_bare_big:4.2f}x bare)   "
-                  f"throughput {rpm:6.1f} runs/min  ({rpm / (60.0 / t_bare_small):4.2f}x bare)")
+        goals = {"embedded (HTTP)": 2.0, "moto S3+SQS (HTTP)": 3.0}
+        for name, (total, uploaded, stages) in latencies.items():
+            staged = sum(stages.values())
+            parts = ", ".join(f"{k} {v:.2f}" for k, v in stages.items())
+            print(f"{name:20s} upload to leaderboard {total:6.2f} s = {total / t_kpis:4.2f}x bare KPIs "
+                  f"(goal <= {goals[name]:.0f}x: {'met' if total / t_kpis <= goals[name] else 'NOT met'})")
+            print(f"{'':20s}   upload {uploaded:.2f} s; {parts}; queue, status and catalog "
+                  f"{total - uploaded - staged:.2f} s")
+        for name, rpm in throughput.items():
+            print(f"{name:20s} throughput {rpm:6.1f} runs/min  ({rpm / (60.0 / t_bare_small):4.2f}x bare, in-process "
+                  "consumer)")
 
 
 if __name__ == "__main__":
