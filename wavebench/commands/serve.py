@@ -21,14 +21,13 @@ from __future__ import annotations
 
 import gc
 import os
-import signal
-import subprocess
 import sys
 from pathlib import Path
 
 import typer
 
 from wavebench.options import DATA_HELP, ENERGY_MODELS_HELP, private_files, use_energy_models
+from wavebench.pipeline.consumers import ConsumerProcesses
 
 #: [s] how long a thread may hold the interpreter before another that waits gets it (Python's
 #: default is 5 ms). The event loop answers a cached read in tens of microseconds, but each of
@@ -57,13 +56,6 @@ def worker_app():
     return app
 
 
-def start_consumer(data_dir: Path, *, housekeeping: bool = True) -> subprocess.Popen:
-    """``wavebench worker --server-consumer`` on ``data_dir`` (settings from the environment)."""
-    return subprocess.Popen([sys.executable, "-m", "wavebench.cli", "worker", "--server-consumer",
-                             "--housekeeping" if housekeeping else "--no-housekeeping",
-                             "--parent", str(os.getpid()), "--data", str(data_dir)])
-
-
 def _drop_orphan_spools(directory: Path) -> int:
     """Remove the spool files of uploads a killed server was receiving (no upload is in flight
     before this server starts; what was accepted of them is in the store, see
@@ -73,17 +65,6 @@ def _drop_orphan_spools(directory: Path) -> int:
         leftover.unlink(missing_ok=True)
         removed += 1
     return removed
-
-
-def stop_consumer(proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
-    """Let the consumer finish its message (SIGINT), then make sure it is gone."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout_s)
 
 
 def register(app: typer.Typer) -> None:
@@ -139,8 +120,9 @@ def register(app: typer.Typer) -> None:
         os.environ["WAVEBENCH_RUN_CONSUMER"] = "false"
         create_pipeline(settings).close()  # the data directory's stores exist before either starts
         _drop_orphan_spools(settings.data_dir / "spool")
-        n_consumers = (consumers or settings.server_consumers) if consumer else 0
-        procs = [start_consumer(settings.data_dir, housekeeping=k == 0) for k in range(n_consumers)]
+        procs = ConsumerProcesses(settings.data_dir, consumers or settings.server_consumers) if consumer else None
+        if procs is not None:
+            procs.start()
         try:
             if workers == 1:
                 def factory():
@@ -152,8 +134,5 @@ def register(app: typer.Typer) -> None:
             else:
                 uvicorn.run("wavebench.commands.serve:worker_app", factory=True, workers=workers, **server)
         finally:
-            for proc in procs:
-                if proc.poll() is None:
-                    proc.send_signal(signal.SIGINT)  # all of them finish their runs at once
-            for proc in procs:
-                stop_consumer(proc)
+            if procs is not None:
+                procs.stop()

@@ -18,6 +18,7 @@ from typing import Any, Protocol
 from wavebench import __version__
 from wavebench.client import FINAL, ApiError, Client
 from wavebench.core.errors import Conflict, InvalidInput, NotFound, WavebenchError
+from wavebench.pipeline.consumers import ConsumerProcesses
 from wavebench.pipeline.records import RunMetadata
 from wavebench.pipeline.service import create_pipeline
 from wavebench.pipeline.settings import load_settings
@@ -94,7 +95,13 @@ def metadata_fields(spec: RunSpec, is_baseline: bool) -> dict[str, Any]:
 
 
 class PipelineTarget:
-    """The embedded pipeline of a data directory; its consumer runs in this process while needed.
+    """The embedded pipeline of a data directory; its consumers run beside this process while
+    needed: ``server_consumers`` processes (:class:`wavebench.pipeline.consumers.ConsumerProcesses`),
+    so that runs are processed side by side and never hold the study's own interpreter.
+
+    The study's own runs are not re-simulated to check their provenance (``reproduce`` off for
+    its consumers): they were simulated by this very code from the provenance a re-simulation
+    would use, so the check would repeat the simulation and find the same numbers.
 
     Args:
         data_dir: the pipeline's data directory (created if missing); None for the settings'
@@ -103,10 +110,12 @@ class PipelineTarget:
 
     def __init__(self, data_dir: Path | None = None) -> None:
 
-        settings = load_settings(data_dir=data_dir)
+        settings = load_settings(data_dir=data_dir).model_copy(update={"reproduce": False})
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         self.id = f"data:{settings.data_dir.resolve()}"
         self.pipeline = create_pipeline(settings)
+        self.consumers = ConsumerProcesses(settings.data_dir, settings.server_consumers,
+                                           {"WAVEBENCH_REPRODUCE": "false"})
 
     def has_baseline(self, scenario_id: str) -> bool:
         return self.pipeline.baseline(scenario_id) is not None
@@ -122,11 +131,11 @@ class PipelineTarget:
         except (Conflict, InvalidInput) as exc:
             raise RunRefused(exc.message) from None
         # Started on the first submission: a resumed study with nothing to do needs no consumer.
-        self.pipeline.start_consumer()
+        self.consumers.start()
         return record.run_id, is_baseline
 
     def wait(self, run_id: str, timeout_s: float) -> Outcome:
-        self.pipeline.start_consumer()
+        self.consumers.start()
         record = self.pipeline.wait_until_processed(run_id, timeout_s)
         return Outcome(record.status, record.summary, list(record.reasons))
 
@@ -140,6 +149,7 @@ class PipelineTarget:
         return Outcome(record.status, record.summary, list(record.reasons))
 
     def close(self) -> None:
+        self.consumers.stop()
         self.pipeline.close()
 
 
