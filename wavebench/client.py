@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import tempfile
 import time
+import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -96,25 +97,41 @@ class Client:
         return self._json(self._http.get(path, params=params or None))
 
     def upload(self, path: Path, query: list[tuple[str, str]],
-               on_chunk: Callable[[int], None] | None = None) -> dict:
+               on_chunk: Callable[[int], None] | None = None, compress: bool | None = None) -> dict:
         """Stream ``path`` as the body of ``POST /api/v1/runs``; returns the 202 answer.
 
         Args:
             path: the trajectory file.
             query: metadata fields (``scenario_id``, ``controller``, ``param`` ...), repeatable.
-            on_chunk: called with each chunk's size in bytes, e.g. to advance a progress bar.
+            on_chunk: called with each chunk's size in bytes (of the file, before compression),
+                e.g. to advance a progress bar.
+            compress: gzip the body on the way (the server reads ``.gz`` files as they are, so
+                nothing is decompressed before it is read) and add ``.gz`` to the ``filename``
+                field. None (the default): for text files (CSV, XML), which shrink several times;
+                Parquet and files already compressed go as they are.
         """
+        if compress is None:
+            compress = should_compress(path)
 
         def body() -> Iterator[bytes]:
+            packer = zlib.compressobj(WIRE_GZIP_LEVEL, zlib.DEFLATED, 16 + zlib.MAX_WBITS) if compress else None
             with path.open("rb") as fh:
                 while chunk := fh.read(CHUNK):
                     if on_chunk is not None:
                         on_chunk(len(chunk))
-                    yield chunk
+                    if packer is None:
+                        yield chunk
+                    elif packed := packer.compress(chunk):
+                        yield packed
+            if packer is not None:
+                yield packer.flush()
 
-        response = self._http.post(f"{API_PREFIX}/runs", params=query, content=body(),
-                                   headers={"Content-Type": "application/octet-stream",
-                                            "Content-Length": str(path.stat().st_size)})
+        headers = {"Content-Type": "application/octet-stream"}
+        if compress:  # the compressed length is known only at the end: a chunked body
+            query = [(k, f"{v}.gz" if k == "filename" else v) for k, v in query]
+        else:
+            headers["Content-Length"] = str(path.stat().st_size)
+        response = self._http.post(f"{API_PREFIX}/runs", params=query, content=body(), headers=headers)
         if response.status_code != 202:
             raise ApiError(response.status_code, error_text(response))
         return response.json()
@@ -263,6 +280,19 @@ class Client:
             raise ValueError(f"rows must be 'entries' or 'runs', got {rows!r}")
         board = self.get(f"{API_PREFIX}/leaderboard/{scenario}", distribution=distribution)
         return pd.json_normalize(board["entries"] if rows == "entries" else board["rows"])
+
+
+#: zlib level of the gzip a text upload is sent as: level 1 compresses at about 100 MB/s, far above
+#: what a network carries, for most of the gain (a trajectory CSV to a quarter or less).
+WIRE_GZIP_LEVEL = 1
+
+
+def should_compress(path: Path) -> bool:
+    """Whether :meth:`Client.upload` gzips ``path`` by default: a text file (not Parquet, not
+    already gzip)."""
+    with Path(path).open("rb") as fh:
+        head = fh.read(4)
+    return bool(head) and head != b"PAR1" and head[:2] != b"\x1f\x8b"
 
 
 def upload_with_progress(client: Client, file: Path, query: list[tuple[str, str]], progress: bool = True) -> dict:
