@@ -1,6 +1,6 @@
 // Run page: status, reproduction and KPIs from {API}/runs/{id}, plots from {API}/runs/{id}/plots/*,
 // beside the baseline's; links to the run's entry.
-import { API, escapeHTML, fmt, getJSON, paramsText, problemList, signed } from "/static/api.js";
+import { API, fmt, getJSON, paramsText, problemList, signed } from "/static/api.js";
 import { drawFlow, drawHistograms, drawProfiles, drawRegions, drawTimespace } from "/static/plots.js";
 
 const root = document.getElementById("run");
@@ -13,33 +13,51 @@ const POLL_LIMIT = 600;
 
 const percent = (share) => (share === null || share === undefined ? "–" : fmt(100 * share, 1));
 
+// An element with a class (or none) and children: strings become text nodes, never parsed as HTML.
+function el(tag, className, ...children) {
+  const node = document.createElement(tag);
+  if (className) node.className = className;
+  node.append(...children.map((c) => (c instanceof Node ? c : String(c ?? ""))));
+  return node;
+}
+
+function link(href, className, text) {
+  const a = el("a", className, text);
+  a.href = href;
+  return a;
+}
+
 // The re-simulation check: "reproduced", "not reproduced (fleet mpg 19.42 submitted, 21.03 re-simulated)", ...
 function showReproduction(run) {
   const box = document.getElementById("run-reproduction");
   const r = run.reproduction;
   box.dataset.state = r ? r.state : "none";
-  box.innerHTML = `Reproduction: <span class="reproduction">${escapeHTML(r ? r.message : "not checked: no re-simulation recorded")}</span>` +
-    ` · <a class="entry-link" href="/entries/${encodeURIComponent(run.entry_id)}">entry ${escapeHTML(run.entry_id)}</a>`;
+  box.replaceChildren("Reproduction: ",
+    el("span", "reproduction", r ? r.message : "not checked: no re-simulation recorded"),
+    " · ", link(`/entries/${encodeURIComponent(run.entry_id)}`, "entry-link", `entry ${run.entry_id}`));
 }
 
+// The rows of the KPI table: [label, value], the value a string or a node.
 function kpiRows(run) {
   const m = run.metadata;
+  const controller = document.createDocumentFragment();
+  controller.append(String(m.controller ?? ""), " ", el("span", "muted", paramsText(m.params)));
   const rows = [
-    ["Scenario", `<a href="/leaderboard/${encodeURIComponent(m.scenario_id)}">${escapeHTML(m.scenario_id)}</a>`],
-    ["Controller", `${escapeHTML(m.controller)} <span class="muted">${escapeHTML(paramsText(m.params))}</span>`],
-    ["Entry", `<a class="entry-link" href="/entries/${encodeURIComponent(run.entry_id)}">${escapeHTML(run.entry_id)}</a>`],
-    ["Seed", escapeHTML(m.seed ?? "–")],
+    ["Scenario", link(`/leaderboard/${encodeURIComponent(m.scenario_id)}`, null, m.scenario_id)],
+    ["Controller", controller],
+    ["Entry", link(`/entries/${encodeURIComponent(run.entry_id)}`, "entry-link", run.entry_id)],
+    ["Seed", m.seed ?? "–"],
     ["Penetration requested / measured", `${percent(m.penetration)} / ${percent(run.measured_penetration)} %`],
-    ["Submitter", escapeHTML(m.submitter)],
-    ["Engine", escapeHTML(`${m.engine || ""} ${m.engine_version || ""}`)],
+    ["Submitter", m.submitter],
+    ["Engine", `${m.engine || ""} ${m.engine_version || ""}`],
   ];
   if (run.baseline_run_id && run.baseline_run_id !== run.run_id) {
-    rows.push(["Baseline", `<a href="/runs/${encodeURIComponent(run.baseline_run_id)}">${escapeHTML(run.baseline_run_id)}</a>`]);
+    rows.push(["Baseline", link(`/runs/${encodeURIComponent(run.baseline_run_id)}`, null, run.baseline_run_id)]);
   }
   for (const k of run.kpis.filter((x) => !x.group)) {
-    rows.push([escapeHTML(`${k.label}${k.unit ? ` [${k.unit}]` : ""}`), escapeHTML(Number.isInteger(k.value) ? String(k.value) : fmt(k.value, 3))]);
+    rows.push([`${k.label}${k.unit ? ` [${k.unit}]` : ""}`, Number.isInteger(k.value) ? String(k.value) : fmt(k.value, 3)]);
   }
-  return rows.map(([k, v]) => `<tr><th>${k}</th><td>${v}</td></tr>`).join("");
+  return rows.map(([k, v]) => el("tr", null, el("th", null, k), el("td", null, v)));
 }
 
 // Figures that depend on the vehicle distribution: one row per distribution, one column per figure.
@@ -47,27 +65,30 @@ function distributionTable(run) {
   const grouped = run.kpis.filter((k) => k.group);
   const groups = [...new Map(grouped.map((k) => [k.group, k])).values()];
   const dists = [...new Set(grouped.map((k) => k.distribution_id))];
-  const head = "<tr><th>Distribution</th>" + groups.map((g) =>
-    `<th>${escapeHTML(g.label.replace(` (${g.distribution_id})`, ""))}${g.unit ? ` [${escapeHTML(g.unit)}]` : ""}</th>`).join("") + "</tr>";
-  const body = dists.map((d) => `<tr><th>${escapeHTML(d)}</th>` + groups.map((g) => {
+  const head = el("tr", null, el("th", null, "Distribution"), ...groups.map((g) =>
+    el("th", null, `${g.label.replace(` (${g.distribution_id})`, "")}${g.unit ? ` [${g.unit}]` : ""}`)));
+  const body = dists.map((d) => el("tr", null, el("th", null, d), ...groups.map((g) => {
     const k = grouped.find((x) => x.group === g.group && x.distribution_id === d);
-    return `<td class="num">${escapeHTML(fmt(k ? k.value : null, 2))}</td>`;
-  }).join("") + "</tr>").join("");
-  return `<thead>${head}</thead><tbody>${body}</tbody>`;
+    return el("td", "num", fmt(k ? k.value : null, 2));
+  })));
+  return [el("thead", null, head), el("tbody", null, ...body)];
 }
 
 // Fleet mpg under each energy-model family's fleet mix, beside the scenario baseline's (the JSON's by_family).
 function familyTable(run) {
   const hasBaseline = Boolean(run.baseline_run_id);
-  const head = "<tr><th>Family</th><th>Distribution</th><th class=\"num\">Fleet mpg</th>" +
-    (hasBaseline ? "<th class=\"num\">Baseline mpg</th><th class=\"num\">mpg change [%]</th>" : "") + "</tr>";
-  const body = run.by_family.map((f) => `<tr data-family="${escapeHTML(f.family_id)}">` +
-    `<th title="${escapeHTML(f.family_title)}">${escapeHTML(f.family_id)}</th>` +
-    `<td>${escapeHTML(f.distribution_id)}</td>` +
-    `<td class="num mpg">${escapeHTML(fmt(f.fuel_economy_mpg, 2))}</td>` +
-    (hasBaseline ? `<td class="num baseline-mpg">${escapeHTML(fmt(f.baseline_mpg, 2))}</td>` +
-      `<td class="num change">${escapeHTML(signed(f.mpg_change_pct, 2))}</td>` : "") + "</tr>").join("");
-  return `<thead>${head}</thead><tbody>${body}</tbody>`;
+  const head = el("tr", null, el("th", null, "Family"), el("th", null, "Distribution"), el("th", "num", "Fleet mpg"),
+    ...(hasBaseline ? [el("th", "num", "Baseline mpg"), el("th", "num", "mpg change [%]")] : []));
+  const body = run.by_family.map((f) => {
+    const family = el("th", null, f.family_id);
+    family.title = f.family_title ?? "";
+    const row = el("tr", null, family, el("td", null, f.distribution_id), el("td", "num mpg", fmt(f.fuel_economy_mpg, 2)),
+      ...(hasBaseline ? [el("td", "num baseline-mpg", fmt(f.baseline_mpg, 2)),
+        el("td", "num change", signed(f.mpg_change_pct, 2))] : []));
+    row.dataset.family = f.family_id;
+    return row;
+  });
+  return [el("thead", null, head), el("tbody", null, ...body)];
 }
 
 async function drawLane(lane, baselineId) {
@@ -88,7 +109,11 @@ async function optional(url) {
 async function drawAll(run) {
   const baselineId = run.baseline_run_id && run.baseline_run_id !== run.run_id ? run.baseline_run_id : null;
   const baseApi = baselineId ? `${API}/runs/${encodeURIComponent(baselineId)}` : null;
-  laneSelect.innerHTML = run.lanes.map((l) => `<option value="${l}">${l}</option>`).join("");
+  laneSelect.replaceChildren(...run.lanes.map((l) => {
+    const option = el("option", null, l);
+    option.value = String(l);
+    return option;
+  }));
   laneSelect.addEventListener("change", () => drawLane(laneSelect.value, baselineId));
   if (!baselineId) document.getElementById("timespace-baseline").textContent = "no baseline to show";
   await drawLane(run.lanes[0] ?? 0, baselineId);
@@ -116,9 +141,9 @@ async function follow() {
     statusBox.dataset.status = run.status;
     showReproduction(run);
     if (run.status === "done") {
-      document.querySelector("#kpis tbody").innerHTML = kpiRows(run);
-      document.getElementById("by-distribution").innerHTML = distributionTable(run);
-      document.getElementById("by-family").innerHTML = familyTable(run);
+      document.querySelector("#kpis tbody").replaceChildren(...kpiRows(run));
+      document.getElementById("by-distribution").replaceChildren(...distributionTable(run));
+      document.getElementById("by-family").replaceChildren(...familyTable(run));
       return drawAll(run);
     }
     if (run.status === "rejected" || run.status === "failed") {
