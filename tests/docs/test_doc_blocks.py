@@ -106,11 +106,7 @@ EXEMPT: dict[tuple[str, str, str], str] = {
 
 #: Blocks that fail because of a product bug (reported, not fixed here): run, and expected to fail, strictly,
 #: so the mark must go when the bug is fixed. Pinned to their text like the exemptions.
-KNOWN_BROKEN: dict[tuple[str, str, str], str] = {
-    ("docs/controllers.md", "WAVEBENCH_PLUGINS=gentle.py wavebench simulate", "75ec49e81f4d"):
-        "`wavebench simulate` never loads WAVEBENCH_PLUGINS (wavebench/commands/simulate.py loads only --plugin "
-        "before checking --controller): 'unknown controller gentle-follower'",
-}
+KNOWN_BROKEN: dict[tuple[str, str, str], str] = {}
 
 
 def broken_reason(block: Block) -> str | None:

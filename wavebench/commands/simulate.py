@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +54,7 @@ def register(app: typer.Typer) -> None:
         workers: int = typer.Option(1, "--workers", min=1, max=64,
                                     help="Runs side by side in separate processes (with several seeds)."),
         duration: float | None = typer.Option(None, "--duration", help="[s] simulated time; default warm-up + horizon."),
-        plugin: list[str] = typer.Option([], "--plugin", help="Python file or module registering controllers."),
+        plugin: list[str] = typer.Option([], "--plugin", help="Python file or module registering controllers (also: WAVEBENCH_PLUGINS, os.pathsep-separated)."),
         as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
     ) -> None:
         """Simulate SCENARIO and stream its trajectory, in the contract schema, to --out.
@@ -72,6 +73,7 @@ def register(app: typer.Typer) -> None:
         from wavebench.core.errors import WavebenchError
         from wavebench.core.scenarios import UnknownScenario, get_scenario
         from wavebench.sim.controllers import CONTROLLERS, load_plugin
+        from wavebench.sim.controllers.plugins import PLUGINS_ENV
         from wavebench.sim.trajectory import trajectory_format
         from wavebench.study.plan import parse_seeds
 
@@ -94,16 +96,18 @@ def register(app: typer.Typer) -> None:
             except ValueError as exc:
                 raise typer.BadParameter(str(exc), param_hint="--out") from None
         overrides = parse_param_pairs(param)
+        # WAVEBENCH_PLUGINS first, then --plugin; the jobs get both (a spawned worker loads them again).
+        plugins = (*(item for item in os.environ.get(PLUGINS_ENV, "").split(os.pathsep) if item.strip()), *plugin)
         try:
-            for item in plugin:
+            for item in plugins:
                 load_plugin(item)
         except WavebenchError as exc:
-            raise typer.BadParameter(exc.message, param_hint="--plugin") from None
+            raise typer.BadParameter(exc.message, param_hint="--plugin or WAVEBENCH_PLUGINS") from None
         if controller is not None and controller not in CONTROLLERS and ":" not in controller:
             raise typer.BadParameter(f"unknown controller {controller!r}; known: {', '.join(sorted(CONTROLLERS))}",
                                      param_hint="--controller")
 
-        jobs = [(tuple(plugin), engine, scenario, controller, penetration, overrides, s, duration, outs[s])
+        jobs = [(plugins, engine, scenario, controller, penetration, overrides, s, duration, outs[s])
                 for s in chosen_seeds]
         label = f"{scenario} [{engine}] controller={controller or 'none (baseline)'}"
         total_s = duration if duration is not None else chosen.duration
