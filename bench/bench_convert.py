@@ -12,6 +12,10 @@ Two cases, each timed in fresh processes so that peak RSS and CPU time are their
   Parquet read (batches) + write with the same writer settings as ours, so the ratio is the cost
   of validation alone.
 
+Then the compact form (``wavebench.core.compact``) on the Parquet case's file: our converter
+writing compact output against it writing plain output (wall, CPU, bytes per row), and reading
+that compact output back as input against reading the plain one.
+
 Prints rows/s of each, wall and CPU time, the ratio against its baseline, and peak RSS. Wall
 time on a shared machine varies with the load; CPU time (user + system, all threads) less so.
 
@@ -80,6 +84,9 @@ rows = convert_to_parquet(src, dst, source_id="bench", run_id="0").rows
 """ + _REPORT
 
 
+WAVEBENCH_COMPACT = WAVEBENCH.replace('run_id="0")', 'run_id="0", compact=True)')
+
+
 def generate(path: Path, rows: int) -> int:
     """Write the synthetic run; returns the rows written."""
     written, step = 0, 0
@@ -141,6 +148,31 @@ def _case(name: str, baseline: str, src: Path, tmp: Path) -> dict:
     }
 
 
+def _compact_case(full: Path, tmp: Path) -> dict:
+    """Compact output against plain output, then compact input against plain input (same rows)."""
+    plain_out, compact_out = tmp / "out-plain.parquet", tmp / "out-compact.parquet"
+    plain = _run(WAVEBENCH, full, plain_out)
+    comp = _run(WAVEBENCH_COMPACT, full, compact_out)
+    rows = plain["rows"]
+    per_row = {k: p.stat().st_size / rows for k, p in (("plain", plain_out), ("compact", compact_out))}
+    for label, r in (("plain out  ", plain), ("compact out", comp)):
+        print(f"compact {label}: {r['wall_s']:6.2f} s wall {r['cpu_s']:6.2f} s CPU  "
+              f"{rows / r['wall_s'] / 1e6:5.2f} M rows/s  {per_row[label.split()[0]]:6.2f} B/row")
+    print(f"compact out ratio (compact / plain): {comp['wall_s'] / plain['wall_s']:.2f}x wall, "
+          f"{comp['cpu_s'] / plain['cpu_s']:.2f}x CPU, {per_row['plain'] / per_row['compact']:.1f}x smaller")
+    read_plain = _run(WAVEBENCH, plain_out, tmp / "again-plain.parquet")
+    read_compact = _run(WAVEBENCH, compact_out, tmp / "again-compact.parquet")
+    assert read_plain["rows"] == read_compact["rows"] == rows
+    print(f"compact in  ratio (compact input / plain input): {read_compact['wall_s'] / read_plain['wall_s']:.2f}x "
+          f"wall, {read_compact['cpu_s'] / read_plain['cpu_s']:.2f}x CPU")
+    return {"rows": rows, "plain_bytes_per_row": round(per_row["plain"], 2),
+            "compact_bytes_per_row": round(per_row["compact"], 2),
+            "compact_out_time_ratio": round(comp["wall_s"] / plain["wall_s"], 2),
+            "compact_out_cpu_ratio": round(comp["cpu_s"] / plain["cpu_s"], 2),
+            "compact_in_time_ratio": round(read_compact["wall_s"] / read_plain["wall_s"], 2),
+            "compact_in_cpu_ratio": round(read_compact["cpu_s"] / read_plain["cpu_s"], 2)}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rows", type=float, default=10e6, help="rows to generate (default 10 M)")
@@ -170,6 +202,7 @@ def main() -> None:
             print(f"{how}: {rows:,} rows, {full.stat().st_size / 1e6:.0f} MB Parquet in "
                   f"{time.perf_counter() - t0:.1f} s")
             result["parquet"] = _case("parquet", PARQUET_BASELINE, full, tmp)
+            result["compact"] = _compact_case(full, tmp)
     print(json.dumps(result))
 
 

@@ -25,6 +25,7 @@ import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from wavebench.core import compact
 from wavebench.core.errors import Problem, TrajectoryError
 from wavebench.core.scenarios import Scenario
 from wavebench.core.trajectory import SCHEMA
@@ -198,13 +199,18 @@ def compute_kpis(parquet_path: Path, scenario: Scenario | None = None, *,
     """
 
     path = Path(parquet_path)
-    _check_columns(path)
+    schema = _check_columns(path)
     params = params or KpiParams.for_scenario(scenario)
     own = con is None
     con = con or duckdb.connect()
     try:
         register_energy(con)
-        con.read_parquet(str(path)).create_view("trajectory_source", replace=True)
+        source = con.read_parquet(str(path))
+        if compact.is_compact(schema.metadata):
+            # The compact form's decimals and differences become the plain DOUBLE columns here,
+            # once, so every query sees the types of a plain file (wavebench.core.compact).
+            source = source.project(compact.sql_select(schema))
+        source.create_view("trajectory_source", replace=True)
         values = params.bindings()
         timings: dict[str, float] = {}
         for step in RUN_ORDER:
@@ -224,10 +230,16 @@ def _finite(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
-def _check_columns(path: Path) -> None:
-    """Reject a file that is not Parquet or lacks a schema column, naming file and column."""
+def _check_columns(path: Path) -> pa.Schema:
+    """Reject a file that is not Parquet or lacks a schema column, naming file and column.
+
+    Returns:
+        The file's schema, with its footer's key-value metadata (the compact form's record).
+    """
     try:
-        names = set(pq.read_schema(path).names)
+        meta = pq.read_metadata(path)
+        schema = meta.schema.to_arrow_schema().with_metadata(meta.metadata or {})
+        names = set(compact.plain_schema(schema).names) if compact.is_compact(meta.metadata) else set(schema.names)
     except (OSError, pa.ArrowException) as exc:
         raise TrajectoryError(f"{path.name} is not a readable Parquet file",
                               [Problem(str(exc), file=path.name)]) from exc
@@ -238,6 +250,7 @@ def _check_columns(path: Path) -> None:
             [Problem("missing column (convert the file with pipeline.readers first)", file=path.name, column=c)
              for c in missing],
         )
+    return schema
 
 
 def _resolve(con: duckdb.DuckDBPyConnection, params: KpiParams, values: dict[str, Any]) -> dict[str, Any]:

@@ -3,11 +3,12 @@
 Two entry points:
 
 * ``iter_trajectory(src)`` yields record batches in ``SCHEMA``;
-* ``convert_to_parquet(src, dst)`` writes them to a Parquet file, all or nothing.
+* ``convert_to_parquet(src, dst)`` writes them to a Parquet file, all or nothing (plain float64,
+  or with ``compact=True`` the compact form of ``wavebench.core.compact``).
 
 Accepted formats (``wavebench.pipeline.formats``): CSV and gzip-compressed CSV in our columns (the
 predecessor's emission CSV as it is), Parquet in our columns, and SUMO FCD output as XML, CSV
-or Parquet. What a format lacks is derived (see ``docs/trajectory-format.md``): acceleration
+or Parquet (our compact form too). What a format lacks is derived (see ``docs/trajectory-format.md``): acceleration
 and odometer per vehicle (``wavebench.pipeline.vehicle_state``), leader, follower, gap and relative speed
 per time step (``wavebench.pipeline.neighbours``), edge and lane from SUMO's lane id, the type from the id.
 
@@ -32,6 +33,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from wavebench.core import compact as compact_form
 from wavebench.core import trajectory as contract
 from wavebench.pipeline.formats import (
     DECODE_ERRORS,
@@ -50,7 +52,7 @@ from wavebench.pipeline.neighbours import (
     leader_rows,
     split_sumo_lanes,
 )
-from wavebench.pipeline.sources import RowProblems, iter_raw
+from wavebench.pipeline.sources import RowProblems, compact_spec, iter_raw
 from wavebench.pipeline.validate import TICKS_PER_S, Validator
 from wavebench.pipeline.vehicle_state import VehicleState
 
@@ -66,6 +68,9 @@ PARQUET_OPTIONS: dict = {
     "compression": "snappy",
     "use_dictionary": [f.name for f in contract.SCHEMA if not pa.types.is_floating(f.type)],
 }
+#: The compact form's schema and Parquet settings (``wavebench.core.compact``).
+COMPACT_SCHEMA = compact_form.compact_schema(contract.SCHEMA)
+COMPACT_OPTIONS: dict = compact_form.parquet_options(COMPACT_SCHEMA)
 _COMMANDS = tuple(c for c in contract.BY_NAME if c.startswith("target_accel_"))
 
 Columns = dict[str, "np.ndarray | pa.Array"]
@@ -174,7 +179,7 @@ class Conversion:
                  limits: ReadLimits | None = None) -> None:
         if not vehicle_length > 0:
             raise ValueError(f"vehicle_length must be > 0 m, got {vehicle_length}")
-        self.spec: SourceSpec = detect(Path(src), fmt, limits)
+        self.spec: SourceSpec = compact_spec(detect(Path(src), fmt, limits))
         self.source_id, self.run_id, self.vehicle_length = source_id, run_id, vehicle_length
         self.validator = Validator(self.spec.path.name, self.spec.source_names, sumo=self.spec.is_sumo)
         self.present = set(self.spec.renames.values())
@@ -401,7 +406,7 @@ def iter_trajectory(src: Path, fmt: str | None = None, *, source_id: str | None 
 
 def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, run_id: str | None = None,
                        fmt: str | None = None, vehicle_length: float = DEFAULT_VEHICLE_LENGTH_M,
-                       limits: ReadLimits | None = None) -> ConversionReport:
+                       limits: ReadLimits | None = None, compact: bool = False) -> ConversionReport:
     """Validate ``src`` and write it as Parquet in ``contract.SCHEMA``; nothing is written on failure.
 
     The output goes to a temporary file next to ``dst`` and is renamed onto ``dst`` only when the
@@ -415,6 +420,9 @@ def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, ru
         fmt: force one of ``wavebench.pipeline.formats.FORMATS``; detected when None.
         vehicle_length: [m] used for gaps derived from positions.
         limits: line and size limits (``ReadLimits.of(settings)``); the defaults when None.
+        compact: write the compact form (``wavebench.core.compact``, values at their declared
+            precision; about a tenth of the size). A file with a value the compact integers
+            cannot hold (beyond +-999 km at 1 mm, say) is written plain instead.
 
     Returns:
         What was read and written.
@@ -423,12 +431,29 @@ def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, ru
         TrajectoryError: with every problem found (up to ``validate.MAX_PROBLEMS``).
     """
     dst = Path(dst)
-    conversion = Conversion(src, fmt, source_id=source_id, run_id=run_id, vehicle_length=vehicle_length,
-                            limits=limits)
+    args = dict(source_id=source_id, run_id=run_id, vehicle_length=vehicle_length, limits=limits)
+    if compact:
+        try:
+            return _convert(Conversion(src, fmt, **args), dst, compact=True)
+        except compact_form.OutOfRange:
+            pass  # a value too large for the compact integers: the plain form holds any float
+    return _convert(Conversion(src, fmt, **args), dst, compact=False)
+
+
+def _convert(conversion: Conversion, dst: Path, *, compact: bool) -> ConversionReport:
     tmp = dst.with_name(f".{dst.name}.{uuid.uuid4().hex[:12]}.tmp")
     writer: pq.ParquetWriter | None = None
+
+    def write(table: pa.Table) -> None:
+        if compact:
+            table = compact_form.encode(table)
+        writer.write_table(table, row_group_size=ROW_GROUP_ROWS)
+
     try:
-        writer = pq.ParquetWriter(tmp, contract.SCHEMA, **PARQUET_OPTIONS)
+        if compact:
+            writer = pq.ParquetWriter(tmp, COMPACT_SCHEMA, **COMPACT_OPTIONS)
+        else:
+            writer = pq.ParquetWriter(tmp, contract.SCHEMA, **PARQUET_OPTIONS)
         group: list[pa.RecordBatch] = []  # batches gathered into row groups of ROW_GROUP_ROWS
         rows = 0
         for batch in conversion.batches():
@@ -437,10 +462,13 @@ def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, ru
             if rows >= ROW_GROUP_ROWS:
                 table = pa.Table.from_batches(group, contract.SCHEMA)
                 full = rows - rows % ROW_GROUP_ROWS
-                writer.write_table(table.slice(0, full), row_group_size=ROW_GROUP_ROWS)
+                for start in range(0, full, ROW_GROUP_ROWS):
+                    write(table.slice(start, ROW_GROUP_ROWS))
                 group, rows = table.slice(full).to_batches(), rows - full
         if rows:
-            writer.write_table(pa.Table.from_batches(group, contract.SCHEMA), row_group_size=ROW_GROUP_ROWS)
+            write(pa.Table.from_batches(group, contract.SCHEMA))
+        if compact:
+            writer.add_key_value_metadata(compact_form.footer_metadata(contract.SCHEMA))
         writer.close()
         writer = None
         os.replace(tmp, dst)

@@ -11,12 +11,17 @@ file from taking unbounded memory or time: the longest line (CSV) or stretch wit
 element (XML), the most bytes the file may decompress to, the most columns and rows, and (XML)
 the deepest nesting. Each is checked as the file streams, and breaking one raises
 ``formats.LimitExceeded``, a rejection, at the chunk that breaks it.
+
+A Parquet file in the compact form (``wavebench.core.compact``: values at their declared
+precision, rows by vehicle within each row group) is read a row group at a time, decoded to the
+plain columns and put back in time order (:func:`compact_spec` names its columns for the
+readers); the row numbers stay those of the file.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pyarrow as pa
@@ -24,6 +29,7 @@ import pyarrow.compute as pc
 import pyarrow.csv as pcsv
 import pyarrow.parquet as pq
 
+from wavebench.core import compact
 from wavebench.core import trajectory as contract
 from wavebench.core.errors import Problem, TrajectoryError
 from wavebench.pipeline.formats import (
@@ -258,12 +264,86 @@ def _csv_chunks(spec: SourceSpec, bad_rows: RowProblems) -> Iterator[RawChunk]:
         yield RawChunk(_renamed(table, spec), rows)
 
 
+def compact_spec(spec: SourceSpec) -> SourceSpec:
+    """``spec`` of a compact Parquet file with its difference columns read as their contract columns.
+
+    ``formats.detect`` sees the stored names (``distance__minus__x``), which are no contract
+    column; the footer record maps each to the column it holds. Any other spec is returned as is.
+    """
+    if spec.fmt != PARQUET:
+        return spec
+    metadata = pq.read_metadata(spec.path).metadata
+    if not compact.is_compact(metadata):
+        return spec
+    try:
+        record = compact.read_layout(metadata)
+    except ValueError as exc:
+        raise TrajectoryError(f"{spec.path.name}: {exc}", [Problem(str(exc), file=spec.path.name)]) from exc
+    renames, ignored = dict(spec.renames), list(spec.ignored)
+    for stored, entry in record["columns"].items():
+        if stored in ignored and entry["column"] in contract.BY_NAME and entry["column"] not in renames.values():
+            ignored.remove(stored)
+            renames[stored] = entry["column"]
+    return replace(spec, renames=renames, ignored=tuple(ignored))
+
+
+def _compact_chunks(spec: SourceSpec, f: pq.ParquetFile) -> Iterator[RawChunk]:
+    """A compact file's row groups, decoded and each put in time order (stably: by vehicle within a time).
+
+    Text columns are read as dictionaries, so that putting the rows in order moves their
+    indices, not their strings; they leave as plain strings.
+    """
+    metadata = f.metadata.metadata
+    record = compact.read_layout(metadata)
+    stored = f.schema_arrow.names
+    wanted = [n for n in stored if n in spec.renames]
+    # A difference column is read with its reference, whether or not that is read for itself.
+    refs = {record["columns"].get(n, {}).get("minus") for n in wanted} - {None}
+    columns = [n for n in stored if n in spec.renames or n in refs]
+    missing = sorted(refs - set(stored))
+    if missing:
+        message = f"a difference column's reference is not in the file: {', '.join(missing)}"
+        raise TrajectoryError(f"{spec.path.name}: {message}", [Problem(message, file=spec.path.name,
+                                                                       column=missing[0])])
+    texts = [n for n in columns if pa.types.is_string(f.schema_arrow.field(n).type)]
+    next_row = 1
+    with pq.ParquetFile(spec.path, pre_buffer=False, read_dictionary=texts) as g:
+        for i in range(g.metadata.num_row_groups):
+            raw = g.read_row_group(i, columns=columns)
+            try:
+                order = compact.time_order(raw)
+                table = compact.decode(raw, record, take=order)
+            except (ValueError, TypeError) as exc:  # a footer record that does not fit the columns
+                message = f"not a readable compact trajectory ({exc})"
+                raise TrajectoryError(f"{spec.path.name}: {message}",
+                                      [Problem(message, file=spec.path.name)]) from exc
+            table = table.select([spec.renames[n] for n in wanted])
+            table = pa.table([c.cast(pa.string()) if pa.types.is_dictionary(c.type) else c for c in table.columns],
+                             names=table.column_names)
+            yield from _compact_rows(spec, table, order, next_row)
+            next_row += table.num_rows
+
+
+def _compact_rows(spec: SourceSpec, table: pa.Table, order: np.ndarray | None, next_row: int) -> Iterator[RawChunk]:
+    """One decoded row group in chunks, each with the file's row numbers of its rows."""
+    rows = np.arange(next_row, next_row + table.num_rows, dtype=np.int64)
+    if order is not None:
+        rows = rows[order]
+    if next_row + table.num_rows - 1 > spec.limits.max_rows:  # more rows than the footer said
+        raise too_many_rows(spec.path.name, spec.limits)
+    for start in range(0, table.num_rows, CHUNK_ROWS):
+        yield RawChunk(table.slice(start, CHUNK_ROWS), rows[start:start + CHUNK_ROWS])
+
+
 def _parquet_chunks(spec: SourceSpec) -> Iterator[RawChunk]:
     next_row = 1
     # pre_buffer would read every row group's bytes ahead: the whole file in memory.
     with pq.ParquetFile(spec.path, pre_buffer=False) as f:
         if f.metadata.num_rows > spec.limits.max_rows:
             raise too_many_rows(spec.path.name, spec.limits, f.metadata.num_rows)
+        if spec.fmt == PARQUET and compact.is_compact(f.metadata.metadata):
+            yield from _compact_chunks(spec, f)
+            return
         for batch in f.iter_batches(batch_size=CHUNK_ROWS, columns=list(spec.renames)):
             rows = np.arange(next_row, next_row + batch.num_rows, dtype=np.int64)
             next_row += batch.num_rows

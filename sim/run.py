@@ -146,6 +146,7 @@ def simulate(
     progress: Progress | None = None,
     human_model: str = "idm",
     chunk_rows: int = 200_000,
+    compact: bool = False,
 ) -> RunInfo:
     """Run a scenario on the numpy engine and stream its trajectory to ``out``.
 
@@ -160,6 +161,8 @@ def simulate(
         progress: called as ``progress(simulated_s, total_s)``.
         human_model: registered car-following model of the human drivers.
         chunk_rows: rows per written chunk (bounds the memory).
+        compact: write Parquet in the compact form (``wavebench.core.compact``; the CLI's
+            default); plain float64 Parquet when False.
 
     Returns:
         Counts and timing of the run.
@@ -196,7 +199,7 @@ def simulate(
                             penetration=engine.penetration, seed=seed, duration=steps * engine.dt,
                             human_model=human_model, human_params=engine.human_params, lc=engine.mobil,
                             failsafe=engine.bounds, engine_params=engine.params)
-        with TrajectoryWriter(out, chunk_rows=chunk_rows, provenance=record) as writer:
+        with TrajectoryWriter(out, chunk_rows=chunk_rows, provenance=record, compact=compact) as writer:
             loop(Recorder(writer, engine.road, chunk_rows))
         rows = writer.rows
     inflow = engine.inflow

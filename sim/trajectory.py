@@ -11,6 +11,13 @@ bounded. String columns reach Parquet as Arrow dictionaries, which Parquet's dic
 store as they are instead of hashing every row's string again. The Arrow schema is not stored in
 the file: the column types come from Parquet's own logical types, which read back as exactly
 ``SCHEMA`` (plain ``string``, not ``dictionary<string>``), whatever the in-memory encoding was.
+
+``compact=True`` writes the compact form instead (``wavebench.core.compact``: every float at its
+declared precision as bit-packed integer deltas, rows by vehicle within each row group, zstd),
+about a tenth of the plain size; the encoder thread does the conversion, so the simulator's
+thread pays nothing for it, except for the last chunk, which the caller's thread converts (it
+would wait for the encoder anyway) while the encoder writes the chunk before it.
+:func:`read_table` reads both forms back as ``SCHEMA``.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ import queue
 import threading
 import uuid
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -30,6 +38,7 @@ import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
+from wavebench.core import compact as compact_form
 from wavebench.core import provenance as provenance_format
 from wavebench.core.trajectory import SCHEMA, TIME_DECIMALS
 
@@ -56,6 +65,10 @@ PARQUET_WRITE_OPTIONS: dict = {
 PARQUET_SINK_SCHEMA = pa.schema(
     [pa.field(f.name, DICTIONARY, nullable=True) if pa.types.is_string(f.type) else f for f in SCHEMA]
 )
+
+#: The compact form's sink schema and Parquet settings (``wavebench.core.compact``).
+COMPACT_SINK_SCHEMA = compact_form.compact_schema(PARQUET_SINK_SCHEMA)
+COMPACT_WRITE_OPTIONS: dict = compact_form.parquet_options(COMPACT_SINK_SCHEMA)
 
 #: File extensions the writer understands.
 FORMATS = {".parquet": "parquet", ".pq": "parquet", ".csv": "csv"}
@@ -89,6 +102,13 @@ def trajectory_format(path: str | os.PathLike) -> str:
         raise ValueError(f"{path}: trajectory files end in .parquet or .csv, not {suffix or 'nothing'!r}") from None
 
 
+@dataclass(frozen=True)
+class _Encoded:
+    """A chunk already in the compact form (the last one, converted by the caller's thread)."""
+
+    table: pa.Table
+
+
 class TrajectoryWriter:
     """Context manager streaming trajectory chunks to Parquet or CSV, atomically.
 
@@ -104,16 +124,22 @@ class TrajectoryWriter:
 
     Args:
         path: destination; ``.parquet`` (:data:`PARQUET_WRITE_OPTIONS`) or ``.csv``.
-        chunk_rows: rows buffered before a chunk is written (bounds the memory).
+        chunk_rows: rows buffered before a chunk is written (bounds the memory); one row group
+            each.
         provenance: the run's ``wavebench.run`` record (:mod:`wavebench.core.provenance`): the
             Parquet footer's key-value metadata, or a CSV's first line.
+        compact: Parquet in the compact form (:data:`COMPACT_WRITE_OPTIONS`, module docstring)
+            instead of plain float64; ignored for CSV, which is always plain text. A value the
+            compact integers cannot hold (beyond +-999 km at 1 mm, say) fails the write with
+            ``wavebench.core.compact.OutOfRange``.
     """
 
     def __init__(self, path: str | os.PathLike, chunk_rows: int = 250_000,
-                 provenance: Mapping[str, Any] | None = None) -> None:
+                 provenance: Mapping[str, Any] | None = None, compact: bool = False) -> None:
         self.path = Path(path)
         self.provenance = dict(provenance) if provenance is not None else None
         self.format = trajectory_format(self.path)
+        self.compact = bool(compact) and self.format == "parquet"
         self.chunk_rows = int(chunk_rows)
         self.rows = 0
         self._schema = PARQUET_SINK_SCHEMA if self.format == "parquet" else SCHEMA
@@ -123,7 +149,7 @@ class TrajectoryWriter:
         self._sink = None
         self._file = None  # CSV: the open temporary file (the provenance line goes first)
         # Parquet only: chunks waiting for the encoder thread (one at most) and its first error.
-        self._chunks: queue.Queue[pa.Table | None] | None = None
+        self._chunks: queue.Queue[pa.Table | _Encoded | None] | None = None
         self._encoder: threading.Thread | None = None
         self._error: BaseException | None = None
 
@@ -134,7 +160,10 @@ class TrajectoryWriter:
         # which cost ~0.15 s per I-210 run.
         self._tmp = self.path.parent / f".{self.path.name}.{uuid.uuid4().hex}.tmp"
         if self.format == "parquet":
-            self._sink = pq.ParquetWriter(self._tmp, PARQUET_SINK_SCHEMA, **PARQUET_WRITE_OPTIONS)
+            if self.compact:
+                self._sink = pq.ParquetWriter(self._tmp, COMPACT_SINK_SCHEMA, **COMPACT_WRITE_OPTIONS)
+            else:
+                self._sink = pq.ParquetWriter(self._tmp, PARQUET_SINK_SCHEMA, **PARQUET_WRITE_OPTIONS)
             self._chunks = queue.Queue(maxsize=1)
             self._encoder = threading.Thread(target=self._encode, name="trajectory-encoder", daemon=True)
             self._encoder.start()
@@ -190,7 +219,7 @@ class TrajectoryWriter:
             return pc.dictionary_encode(values.cast(pa.string()))
         return values.cast(field.type)
 
-    def _flush(self) -> None:
+    def _flush(self, last: bool = False) -> None:
         if not self._pending:
             return
         table = pa.Table.from_batches(self._pending, schema=self._schema)
@@ -202,13 +231,20 @@ class TrajectoryWriter:
         # Parquet keeps a column chunk dictionary-encoded only while its dictionary stays the
         # same, so the batches of one row group share one dictionary.
         self._raise_encoder_error()
-        self._chunks.put(table.unify_dictionaries())
+        table = table.unify_dictionaries()
+        if last and self.compact:
+            table = _Encoded(compact_form.encode(table))
+        self._chunks.put(table)
 
     def _encode(self) -> None:
         """Encoder thread: write queued tables until the ``None`` that ends the file."""
         while (table := self._chunks.get()) is not None:
             if self._error is None:
                 try:
+                    if isinstance(table, _Encoded):
+                        table = table.table
+                    elif self.compact:
+                        table = compact_form.encode(table)
                     self._sink.write_table(table)
                 except BaseException as exc:  # handed to the caller's thread, see _raise_encoder_error
                     self._error = exc
@@ -230,12 +266,16 @@ class TrajectoryWriter:
         try:
             try:
                 if exc_type is None:
-                    self._flush()
+                    self._flush(last=True)
             finally:
                 self._stop_encoder()
-                if self.format == "parquet" and self.provenance is not None and self._error is None:
-                    self._sink.add_key_value_metadata(
-                        {k.decode(): v.decode() for k, v in provenance_format.parquet_metadata(self.provenance).items()})
+                if self.format == "parquet" and self._error is None:
+                    footer = compact_form.footer_metadata(SCHEMA) if self.compact else {}
+                    if self.provenance is not None:
+                        footer.update({k.decode(): v.decode()
+                                       for k, v in provenance_format.parquet_metadata(self.provenance).items()})
+                    if footer:
+                        self._sink.add_key_value_metadata(footer)
                 self._sink.close()
                 if self._file is not None:
                     self._file.close()
@@ -252,10 +292,16 @@ class TrajectoryWriter:
 def read_table(path: str | os.PathLike) -> pa.Table:
     """A trajectory file written by :class:`TrajectoryWriter` as an Arrow table in ``SCHEMA``.
 
-    CSV files start with the provenance line (``#wavebench.run {...}``), which this skips; with
-    pandas, ``pd.read_csv(path, comment="#")`` does the same.
+    A compact Parquet file (``wavebench.core.compact``) is decoded to the plain columns, its rows
+    back in time order (within a time step, by vehicle). CSV files start with the provenance
+    line (``#wavebench.run {...}``), which this skips; with pandas, ``pd.read_csv(path,
+    comment="#")`` does the same.
     """
     if trajectory_format(path) == "parquet":
+        metadata = pq.read_metadata(path).metadata
+        if compact_form.is_compact(metadata):
+            plain = compact_form.decode(pq.read_table(path), metadata, order="time")
+            return plain.select(SCHEMA.names).cast(SCHEMA)
         return pq.read_table(path, schema=SCHEMA)
     with open(path, "rb") as fh:
         skip = 1 if fh.read(1) == b"#" else 0

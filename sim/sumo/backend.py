@@ -121,6 +121,7 @@ def run(
     human: IDMParams | None = None,
     bounds: SafetyBounds | None = None,
     workdir: Path | None = None,
+    compact: bool = False,
 ) -> RunInfo:
     """Run ``scenario`` on SUMO with our car-following and controller, writing a trajectory file.
 
@@ -143,6 +144,7 @@ def run(
         human: the human drivers' IDM parameters; the seed paper's (with ``human.`` overrides) when None.
         bounds: fail-safe bounds; defaults with ``failsafe.`` overrides when None.
         workdir: directory for the network and routes files; a temporary one when None.
+        compact: write Parquet in the compact form (``wavebench.core.compact``); plain when False.
 
     Returns:
         Counts and timing of the run.
@@ -192,7 +194,7 @@ def run(
             record = run_record(scenario=scenario, engine="sumo", engine_version=sumo_version(ls), controller=ctrl,
                                 penetration=share, seed=seed, duration=int(round(total / scenario.dt)) * scenario.dt,
                                 human_model="idm", human_params=human, failsafe=bounds, engine_params=engine)
-            with TrajectoryWriter(Path(out), provenance=record) as sink:
+            with TrajectoryWriter(Path(out), provenance=record, compact=compact) as sink:
                 counts = _loop(ls, scenario, network, demand, names, ctrl, human, bounds, engine, rng, total,
                                sink, progress)
         finally:

@@ -91,7 +91,7 @@ def test_a_conversion_that_runs_out_of_space_fails_naming_enospc_and_is_retried(
     with small_disk(tmp_path / "work", size + 64 * 1024) as work:
         monkeypatch.setattr(tempfile, "tempdir", str(work))
         worker = Worker(pipeline.queue, pipeline.deps, pipeline.settings)
-        assert worker.poll_once(wait_s=0) >= 1
+        assert worker.poll_once(wait_s=0, max_messages=10) >= 1  # both raw objects' events
         run = pipeline.get_run(run_id)
         assert run.status == "failed", run
         reason = run.reasons[0]["message"]
@@ -126,7 +126,7 @@ def test_results_that_run_out_of_space_half_way_are_removed_and_the_retry_comple
 
     monkeypatch.setattr(pipeline.store, "write_parquet", full_after_three)
     worker = Worker(pipeline.queue, pipeline.deps, pipeline.settings)
-    assert worker.poll_once(wait_s=0) >= 1
+    assert worker.poll_once(wait_s=0, max_messages=10) >= 1  # both raw objects' events
     run = pipeline.get_run(run_id)
     assert run.status == "failed" and "No space left on device" in run.reasons[0]["message"]
     assert len(calls) == 4 and _run_keys(pipeline, run_id, keys.RESULTS) == []

@@ -224,8 +224,10 @@ def test_controller_contract(name):
 
 
 def _doc_example() -> str:
+    """The plugin example of docs/controllers.md: its first python block, the one that registers
+    ``gentle-follower`` (tests/docs runs every block; this one is checked as a plugin)."""
     blocks = re.findall(r"```python\n(.*?)```", DOCS.read_text(), flags=re.S)
-    assert len(blocks) == 1, "docs/controllers.md has exactly one runnable python example"
+    assert blocks and '"gentle-follower"' in blocks[0], "docs/controllers.md opens with the gentle-follower plugin"
     return blocks[0]
 
 

@@ -55,6 +55,10 @@ def register(app: typer.Typer) -> None:
                                     help="Runs side by side in separate processes (with several seeds)."),
         duration: float | None = typer.Option(None, "--duration", help="[s] simulated time; default warm-up + horizon."),
         plugin: list[str] = typer.Option([], "--plugin", help="Python file or module registering controllers (also: WAVEBENCH_PLUGINS, os.pathsep-separated)."),
+        plain: bool = typer.Option(False, "--plain",
+                                   help="Write Parquet as plain float64 columns instead of the compact form "
+                                        "(values at their declared precision, ~10x smaller; "
+                                        "docs/trajectory-format.md)."),
         as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
     ) -> None:
         """Simulate SCENARIO and stream its trajectory, in the contract schema, to --out.
@@ -107,7 +111,7 @@ def register(app: typer.Typer) -> None:
             raise typer.BadParameter(f"unknown controller {controller!r}; known: {', '.join(sorted(CONTROLLERS))}",
                                      param_hint="--controller")
 
-        jobs = [(plugins, engine, scenario, controller, penetration, overrides, s, duration, outs[s])
+        jobs = [(plugins, engine, scenario, controller, penetration, overrides, s, duration, outs[s], not plain)
                 for s in chosen_seeds]
         label = f"{scenario} [{engine}] controller={controller or 'none (baseline)'}"
         total_s = duration if duration is not None else chosen.duration
@@ -192,7 +196,7 @@ _LOADED_PLUGINS: set[str] = set()
 
 
 def run_job(plugins: tuple[str, ...], engine: str, scenario: str, controller: str | None, penetration: float,
-            overrides: dict[str, str], seed: int, duration: float | None, out: Path,
+            overrides: dict[str, str], seed: int, duration: float | None, out: Path, compact: bool = True,
             progress=None) -> tuple[str, Any]:
     """One run, in this process or a pool's: ``("ok", RunInfo)``, or ``("bad" | "error", message)``.
 
@@ -207,14 +211,15 @@ def run_job(plugins: tuple[str, ...], engine: str, scenario: str, controller: st
             if item not in _LOADED_PLUGINS:  # a spawned worker has none of the parent's plugins
                 load_plugin(item)
                 _LOADED_PLUGINS.add(item)
-        return "ok", _run(engine, scenario, controller, penetration, overrides, seed, duration, out, progress)
+        return "ok", _run(engine, scenario, controller, penetration, overrides, seed, duration, out, progress,
+                          compact)
     except WavebenchError as exc:
         return "error", f"seed {seed}: {exc.message}"
     except (KeyError, ValueError) as exc:
         return "bad", f"seed {seed}: " + str(exc).strip("'\"")
 
 
-def _run(engine, scenario, controller, penetration, overrides, seed, duration, out, progress):
+def _run(engine, scenario, controller, penetration, overrides, seed, duration, out, progress, compact=True):
     if engine == "sumo":
         from wavebench.sim import sumo
 
@@ -226,8 +231,8 @@ def _run(engine, scenario, controller, penetration, overrides, seed, duration, o
 
             human = make_model_params("idm", {k.split(".", 1)[1]: params.pop(k) for k in human_keys})
         return sumo.run(scenario, controller=controller, penetration=penetration, params=params, seed=seed,
-                            duration=duration, out=out, progress=progress, human=human)
+                            duration=duration, out=out, progress=progress, human=human, compact=compact)
     from wavebench.sim.run import simulate as run_numpy
 
     return run_numpy(scenario, controller=controller, penetration=penetration, params=overrides, seed=seed,
-                     duration=duration, out=out, progress=progress)
+                     duration=duration, out=out, progress=progress, compact=compact)
