@@ -33,7 +33,7 @@ SUMMARY_FILE = "summary.json"
 
 def simulate(scenario: str | Scenario, controller: str | None = None, *, penetration: float = 0.05,
              params: Mapping[str, Any] | None = None, seed: int = 0, duration: float | None = None,
-             out: str | Path | None = None, human_model: str = "idm") -> pa.Table | RunInfo:
+             out: str | Path | None = None, human_model: str = "idm", compact: bool = False) -> pa.Table | RunInfo:
     """Run a scenario on the numpy engine (``wavebench simulate``).
 
     Args:
@@ -45,6 +45,9 @@ def simulate(scenario: str | Scenario, controller: str | None = None, *, penetra
         duration: [s] simulated time; the scenario's warm-up plus horizon when None.
         out: a ``.parquet`` or ``.csv`` file to write instead of returning the trajectory.
         human_model: car-following model of the human drivers.
+        compact: write ``out`` (Parquet) in the compact form, a tenth of the bytes, as
+            ``wavebench simulate`` does (docs/trajectory-format.md, "Compact form"); plain float64
+            columns when False, which any Parquet reader takes as they are.
 
     Returns:
         Without ``out``, the trajectory as a pyarrow Table in the trajectory schema, its provenance
@@ -58,7 +61,7 @@ def simulate(scenario: str | Scenario, controller: str | None = None, *, penetra
     kwargs = dict(controller=controller, penetration=penetration, params=dict(params or {}), seed=seed,
                   duration=duration, human_model=human_model)
     if out is not None:
-        return run(scenario, out=out, **kwargs)
+        return run(scenario, out=out, compact=compact, **kwargs)
     with tempfile.TemporaryDirectory(prefix="wavebench-sim-") as tmp:
         path = Path(tmp) / "trajectory.parquet"
         run(scenario, out=path, **kwargs)

@@ -228,7 +228,7 @@ def _simulate_here(scenario_id: str, todo: Sequence[Trajectory], duration: float
                       "[progress.percentage]{task.percentage:>3.0f}%", TimeRemainingColumn()) as bar:
             task = bar.add_task(f"simulating {item.label}", total=duration)
             info = simulate(scenario_id, run.controller, penetration=run.penetration, params=run.params,
-                            seed=item.seed, duration=duration, out=item.path,
+                            seed=item.seed, duration=duration, out=item.path, compact=True,
                             progress=lambda t, total, task=task: bar.update(task, completed=t))
         say(_simulated(item, info))
         yield item

@@ -96,10 +96,11 @@ def simulate_run(spec: RunSpec, path: str) -> dict[str, Any]:
     try:
         if spec.engine == "sumo":
             info = sumo.run(spec.scenario_id, controller=spec.controller, penetration=spec.penetration,
-                            params=spec.param_dict, seed=spec.seed, duration=spec.duration, out=Path(path))
-        else:
+                            params=spec.param_dict, seed=spec.seed, duration=spec.duration, out=Path(path),
+                            compact=True)
+        else:  # compact: a tenth of the bytes to upload and store (docs/trajectory-format.md)
             info = simulate(spec.scenario_id, spec.controller, spec.penetration, spec.param_dict,
-                            seed=spec.seed, duration=spec.duration, out=path)
+                            seed=spec.seed, duration=spec.duration, out=path, compact=True)
     except Exception as exc:  # reported back by name; the traceback helps whoever reads it
         return {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=5)}
     return {"wall_s": round(info.wall_s, 3), "rows": info.rows, "vehicles": info.vehicles, "cavs": info.cavs,
