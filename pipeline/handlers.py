@@ -343,7 +343,7 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
         stages.end("provenance")
         parquet = Path(tmp, "converted.parquet")
         report = deps.convert(src, parquet, source_id=layout.run_id, run_id=layout.run_id, fmt=metadata.format,
-                              limits=ReadLimits.of(deps.settings))
+                              limits=ReadLimits.of(deps.settings), work_file=True)
         stages.end("validate+convert")
         scenario = get_scenario(layout.scenario_id)
         con = duckdb.connect()
@@ -419,7 +419,7 @@ def derive_trajectories(deps: Deps, scenario_id: str, run_id: str, dest: Path) -
         deps.store.download(raw[0], src)
         parquet = Path(tmp, "converted.parquet")
         deps.convert(src, parquet, source_id=run_id, run_id=run_id, fmt=metadata.format,
-                     limits=ReadLimits.of(deps.settings))
+                     limits=ReadLimits.of(deps.settings), work_file=True)
         con = duckdb.connect()
         try:
             deps.compute(parquet, get_scenario(scenario_id), con=con)

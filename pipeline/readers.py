@@ -68,6 +68,9 @@ PARQUET_OPTIONS: dict = {
     "compression": "snappy",
     "use_dictionary": [f.name for f in contract.SCHEMA if not pa.types.is_floating(f.type)],
 }
+#: A work file's settings (``convert_to_parquet(work_file=True)``): read once from the local disk
+#: and deleted, so compressing it buys nothing (a 1.3 M-row I-210 run: 1.4 s instead of 1.7 s).
+WORK_OPTIONS: dict = {**PARQUET_OPTIONS, "compression": "none"}
 #: The compact form's schema and Parquet settings (``wavebench.core.compact``).
 COMPACT_SCHEMA = compact_form.compact_schema(contract.SCHEMA)
 COMPACT_OPTIONS: dict = compact_form.parquet_options(COMPACT_SCHEMA)
@@ -406,7 +409,8 @@ def iter_trajectory(src: Path, fmt: str | None = None, *, source_id: str | None 
 
 def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, run_id: str | None = None,
                        fmt: str | None = None, vehicle_length: float = DEFAULT_VEHICLE_LENGTH_M,
-                       limits: ReadLimits | None = None, compact: bool = False) -> ConversionReport:
+                       limits: ReadLimits | None = None, compact: bool = False,
+                       work_file: bool = False) -> ConversionReport:
     """Validate ``src`` and write it as Parquet in ``contract.SCHEMA``; nothing is written on failure.
 
     The output goes to a temporary file next to ``dst`` and is renamed onto ``dst`` only when the
@@ -423,6 +427,9 @@ def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, ru
         compact: write the compact form (``wavebench.core.compact``, values at their declared
             precision; about a tenth of the size). A file with a value the compact integers
             cannot hold (beyond +-999 km at 1 mm, say) is written plain instead.
+        work_file: ``dst`` is read once on this disk and deleted (the handler's converted file):
+            written plain without compression (:data:`WORK_OPTIONS`), which takes about a fifth
+            less time than Snappy for twice the bytes.
 
     Returns:
         What was read and written.
@@ -437,10 +444,11 @@ def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, ru
             return _convert(Conversion(src, fmt, **args), dst, compact=True)
         except compact_form.OutOfRange:
             pass  # a value too large for the compact integers: the plain form holds any float
-    return _convert(Conversion(src, fmt, **args), dst, compact=False)
+    return _convert(Conversion(src, fmt, **args), dst, compact=False,
+                    options=WORK_OPTIONS if work_file else PARQUET_OPTIONS)
 
 
-def _convert(conversion: Conversion, dst: Path, *, compact: bool) -> ConversionReport:
+def _convert(conversion: Conversion, dst: Path, *, compact: bool, options: dict | None = None) -> ConversionReport:
     tmp = dst.with_name(f".{dst.name}.{uuid.uuid4().hex[:12]}.tmp")
     writer: pq.ParquetWriter | None = None
 
@@ -453,7 +461,7 @@ def _convert(conversion: Conversion, dst: Path, *, compact: bool) -> ConversionR
         if compact:
             writer = pq.ParquetWriter(tmp, COMPACT_SCHEMA, **COMPACT_OPTIONS)
         else:
-            writer = pq.ParquetWriter(tmp, contract.SCHEMA, **PARQUET_OPTIONS)
+            writer = pq.ParquetWriter(tmp, contract.SCHEMA, **(options or PARQUET_OPTIONS))
         group: list[pa.RecordBatch] = []  # batches gathered into row groups of ROW_GROUP_ROWS
         rows = 0
         for batch in conversion.batches():

@@ -165,7 +165,7 @@ def reproduce_run(run_id: str, deps) -> dict[str, Any] | None:
                 result = outcome(NOT_CHECKED, f"not checked: its provenance cannot be simulated here ({exc})")
                 deps.states.set_reproduction(run_id, result)
                 return result
-            deps.convert(raw, parquet, source_id=run_id, run_id=run_id)
+            deps.convert(raw, parquet, source_id=run_id, run_id=run_id, work_file=True)
             again = fleet_mpg(deps.compute(parquet, scenario).summary)
         tol = tolerance(prov["engine"])
         numbers = {"submitted_mpg": submitted, "resimulated_mpg": again, "tolerance": tol}
