@@ -48,9 +48,7 @@ EXACT = ("vehicles_counted", "cavs_counted", "local_vehicles_counted", "vehicles
 ONE_VEHICLE = ("throughput_veh_per_hour",)
 
 
-@pytest.fixture(scope="module", params=sorted(RUNS))
-def runs(request, tmp_path_factory) -> dict:
-    scenario = request.param
+def _simulated(scenario: str, tmp_path_factory) -> dict:
     d = tmp_path_factory.mktemp(scenario)
     paths = {}
     for form in ("plain", "compact"):
@@ -58,6 +56,19 @@ def runs(request, tmp_path_factory) -> dict:
         simulate(scenario, controller="follower-stopper", penetration=0.1, duration=RUNS[scenario], seed=1,
                  out=paths[form], compact=form == "compact")
     return {"scenario": get_scenario(scenario), "dir": d, **paths}
+
+
+@pytest.fixture(scope="module", params=sorted(RUNS))
+def runs(request, tmp_path_factory) -> dict:
+    """Both runs, for the KPI comparison."""
+    return _simulated(request.param, tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def ring_runs(tmp_path_factory) -> dict:
+    """The ring only: the converter and the result writer do per row what they would do on the
+    I-210 run, whose compact file the KPI comparison reads."""
+    return _simulated("ring-22-v1", tmp_path_factory)
 
 
 def _flat(summary: dict, prefix: str = "") -> dict:
@@ -140,7 +151,8 @@ def test_every_kpi_of_the_compact_file_equals_the_plain_files(runs) -> None:
         assert plain.tables[name].num_rows == comp.tables[name].num_rows, name
 
 
-def test_converter_reads_compact_input_and_writes_compact_output(runs) -> None:
+def test_converter_reads_compact_input_and_writes_compact_output(ring_runs) -> None:
+    runs = ring_runs
     sc, d = runs["scenario"], runs["dir"]
     from_plain = convert_to_parquet(runs["plain"], d / "conv-plain.parquet")
     from_compact = convert_to_parquet(runs["compact"], d / "conv-compact.parquet")
@@ -184,7 +196,8 @@ def test_a_compact_file_missing_a_reference_is_rejected_with_a_problem(tmp_path)
     assert not (tmp_path / "out.parquet").exists()
 
 
-def test_result_writer_compact_form_decodes_to_the_plain_one(runs, tmp_path) -> None:
+def test_result_writer_compact_form_decodes_to_the_plain_one(ring_runs, tmp_path) -> None:
+    runs = ring_runs
     with duckdb.connect() as con:
         compute_kpis(runs["plain"], runs["scenario"], con=con)
         n_plain = write_trajectory_energy(con, tmp_path / "plain.parquet")

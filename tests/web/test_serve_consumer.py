@@ -37,9 +37,10 @@ def test_the_consumers_run_beside_the_server_at_lower_priority_and_die_with_it(t
         assert sorted("--housekeeping" in c.cmdline() for c in consumers) == [False, True]
         # Each consumer lowers its own priority as its command starts: wait for that, boundedly.
         deadline = time.monotonic() + 60
-        while any(c.nice() != server.nice() + 10 for c in consumers) and time.monotonic() < deadline:
+        lowered = min(19, server.nice() + 10)  # nice(2) stops at 19
+        while any(c.nice() != lowered for c in consumers) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert [c.nice() for c in consumers] == [server.nice() + 10] * 2
+        assert [c.nice() for c in consumers] == [lowered] * 2
         os.kill(server.pid, signal.SIGKILL)
         server.wait(30)
         for consumer in consumers:
