@@ -27,12 +27,14 @@ class ConsumerProcesses:
         data_dir: the pipeline's data directory.
         n: how many processes.
         env: ``WAVEBENCH_*`` (or other) variables set for them on top of this process's.
+        log: a file their output (one line per run) is appended to; this process's stderr when None.
     """
 
-    def __init__(self, data_dir: Path, n: int, env: Mapping[str, str] | None = None) -> None:
+    def __init__(self, data_dir: Path, n: int, env: Mapping[str, str] | None = None,
+                 log: Path | None = None) -> None:
         if n < 1:
             raise ValueError(f"need at least one consumer, got {n}")
-        self.data_dir, self.n = Path(data_dir), n
+        self.data_dir, self.n, self.log = Path(data_dir), n, log
         self.env = {**os.environ, **(env or {})}
         self.procs: list[subprocess.Popen] = []
 
@@ -43,9 +45,14 @@ class ConsumerProcesses:
         return self
 
     def _start(self, *, housekeeping: bool) -> subprocess.Popen:
-        return subprocess.Popen([sys.executable, "-m", "wavebench.cli", "worker", "--server-consumer",
-                                 "--housekeeping" if housekeeping else "--no-housekeeping",
-                                 "--parent", str(os.getpid()), "--data", str(self.data_dir)], env=self.env)
+        args = [sys.executable, "-m", "wavebench.cli", "worker", "--server-consumer",
+                "--housekeeping" if housekeeping else "--no-housekeeping",
+                "--parent", str(os.getpid()), "--data", str(self.data_dir)]
+        if self.log is None:
+            return subprocess.Popen(args, env=self.env)
+        self.log.parent.mkdir(parents=True, exist_ok=True)
+        with self.log.open("ab") as out:  # the child keeps its own copy of the descriptor
+            return subprocess.Popen(args, env=self.env, stdout=out, stderr=subprocess.STDOUT)
 
     def stop(self, timeout_s: float = 30.0) -> None:
         """Let each finish its run (SIGINT, all at once), then make sure they are gone."""

@@ -94,6 +94,10 @@ def metadata_fields(spec: RunSpec, is_baseline: bool) -> dict[str, Any]:
     }
 
 
+#: The consumers' log (a line per run) in the data directory, off the study's own output.
+CONSUMER_LOG = "consumers.log"
+
+
 class PipelineTarget:
     """The embedded pipeline of a data directory; its consumers run beside this process while
     needed: ``server_consumers`` processes (:class:`wavebench.pipeline.consumers.ConsumerProcesses`),
@@ -115,7 +119,8 @@ class PipelineTarget:
         self.id = f"data:{settings.data_dir.resolve()}"
         self.pipeline = create_pipeline(settings)
         self.consumers = ConsumerProcesses(settings.data_dir, settings.server_consumers,
-                                           {"WAVEBENCH_REPRODUCE": "false"})
+                                           {"WAVEBENCH_REPRODUCE": "false"},
+                                           log=settings.data_dir / CONSUMER_LOG)
 
     def has_baseline(self, scenario_id: str) -> bool:
         return self.pipeline.baseline(scenario_id) is not None
