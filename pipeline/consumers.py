@@ -16,6 +16,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -54,18 +55,20 @@ class ConsumerProcesses:
         with self.log.open("ab") as out:  # the child keeps its own copy of the descriptor
             return subprocess.Popen(args, env=self.env, stdout=out, stderr=subprocess.STDOUT)
 
-    def stop(self, timeout_s: float = 30.0) -> None:
-        """Let each finish its run (SIGINT, all at once), then make sure they are gone."""
+    def stop(self, timeout_s: float = 20.0) -> None:
+        """Let each finish its run (SIGINT, all at once) for at most ``timeout_s`` [s] in all, then
+        kill what is left (a run cut short is claimed again by the next consumer)."""
         procs, self.procs = self.procs, []
         for proc in procs:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout_s
         for proc in procs:
             try:
-                proc.wait(timeout_s)
+                proc.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 proc.kill()
-                proc.wait(timeout_s)
+                proc.wait(10)
 
     def __enter__(self) -> ConsumerProcesses:
         return self.start()

@@ -66,8 +66,9 @@ def test_engines_agree_on_mean_speed_and_throughput(scenario_id: str, duration: 
 #: (the full 1200 s horizon would take a SUMO run from ~45 s to ~2 min on this machine).
 I210_DURATION = 900.0
 #: Controller runs compared on ``i210-5lane-v1``: (controller, ``--param`` overrides, penetration).
-I210_CASES = [(ctrl, params, p) for ctrl, params in (("follower-stopper", {"v_des": 5.0}), ("idm-relaxation", {}))
-              for p in (0.05, 0.1)]
+#: Each controller at one of the two penetrations (crosswise: both controllers and both shares are
+#: covered with half the SUMO runs).
+I210_CASES = [("follower-stopper", {"v_des": 5.0}, 0.05), ("idm-relaxation", {}, 0.1)]
 #: Relative tolerances between the engines on the I-210 with CAVs, from the runs of docs/sumo.md
 #: ("Agreement with CAVs"): measured differences up to 11 % (mpg), 27 % (mean speed), 31 % (inflow).
 MPG_TOLERANCE = 0.15

@@ -117,7 +117,8 @@ def test_submit_uploads_several_files_and_waits_for_all(server, pipeline, tmp_pa
     try:
         records = [pipeline.get_run(r) for r in run_ids]
         assert [r.status for r in records] == ["done", "done"]
-        assert [r.metadata.filename for r in records] == ["smooth.parquet", "upload.csv"]
+        # The CSV went gzipped (Client.upload compresses text files on the way): stored as it came.
+        assert [r.metadata.filename for r in records] == ["smooth.parquet", "upload.csv.gz"]
         assert all(r.metadata.controller == "cli_many" and r.metadata.seed is None for r in records)
 
         waited = CliRunner().invoke(app, ["submit", str(files[0]), str(bad), "--url", server.url, "--token",
