@@ -65,7 +65,7 @@ lint-imports: setup
 test: setup system
 	$(BIN)/ruff check .
 	$(MAKE) --no-print-directory lint-imports
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=25
 
 bench: setup system
 	for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
