@@ -79,7 +79,7 @@ class Worker:
         self.deps = deps
         self.settings = settings
         self.max_backoff_s = float(settings.max_backoff_s)
-        self.batch = min(BATCH, settings.receive_batch)
+        self.batch = settings.receive_batch  # 1 to BATCH (the setting's bounds)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._outage = threading.Event()  # the store did not answer after a failed message

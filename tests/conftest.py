@@ -60,6 +60,20 @@ def moto_endpoint() -> Iterator[str]:
                 os.environ[k] = v
 
 
+def provisioned(settings, *, max_receives: int = 3, visibility_timeout_s: int | None = None):
+    """``settings`` (S3 mode: bucket, endpoint and a queue URL naming the queue) with their bucket,
+    queue, dead-letter queue and ``raw/`` notification made on the endpoint, and the queue URL it
+    answered; the queue's visibility timeout is the settings' unless given. Returns
+    ``(settings, provision result)``."""
+    from wavebench.pipeline.factories import s3_client, sqs_client
+    from wavebench.pipeline.provision import provision
+
+    res = provision(s3_client(settings), sqs_client(settings), bucket=settings.bucket,
+                    queue_name=settings.queue_url.rstrip("/").rsplit("/", 1)[-1], max_receives=max_receives,
+                    visibility_timeout_s=visibility_timeout_s or settings.visibility_timeout_s)
+    return settings.model_copy(update={"queue_url": res.queue_url}), res
+
+
 @pytest.fixture
 def s3_settings(moto_endpoint: str, tmp_path: Path):
     """Pipeline settings in S3 mode on a fresh bucket, queue and dead-letter queue of the moto server.
@@ -67,17 +81,13 @@ def s3_settings(moto_endpoint: str, tmp_path: Path):
     The bucket notifies the queue on ``raw/`` (moto delivers real S3 → SQS notifications); short
     visibility and retry times keep redelivery tests quick.
     """
-    from wavebench.pipeline.factories import s3_client, sqs_client
-    from wavebench.pipeline.provision import provision
     from wavebench.pipeline.settings import PipelineSettings
 
     name = f"wb-{uuid.uuid4().hex[:12]}"
     base = PipelineSettings(data_dir=tmp_path / "data", store="s3", bucket=name, s3_endpoint_url=moto_endpoint,
                             queue_url=f"{moto_endpoint}/000000000000/{name}", max_receives=3,
                             visibility_timeout_s=2, retry_delay_s=0, wait_time_s=1, poll_interval_s=0.1)
-    res = provision(s3_client(base), sqs_client(base), bucket=name, queue_name=name, max_receives=3,
-                    visibility_timeout_s=2)
-    return base.model_copy(update={"queue_url": res.queue_url})
+    return provisioned(base)[0]
 
 
 @pytest.fixture
@@ -184,10 +194,12 @@ def start_held_worker(args: list[str], env: dict[str, str], fifo: Path, timeout_
     return proc, opened[0]
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def worker_tools():
     """Helpers for tests that run ``wavebench worker`` subprocesses: ``command(*args)``,
-    ``env(settings)`` and ``start_held(args, env, fifo)`` (see :func:`start_held_worker`)."""
+    ``env(settings)``, ``start_held(args, env, fifo)`` (see :func:`start_held_worker`) and
+    ``provisioned(settings, ...)`` (S3 mode on the moto server, :func:`provisioned`)."""
     from types import SimpleNamespace
 
-    return SimpleNamespace(command=worker_command, env=settings_env, start_held=start_held_worker)
+    return SimpleNamespace(command=worker_command, env=settings_env, start_held=start_held_worker,
+                           provisioned=provisioned)

@@ -42,7 +42,7 @@ from wavebench.web.schemas import (
     ScenarioView,
 )
 from wavebench.web.submission import FIELDS, metadata_from_fields
-from wavebench.web.upload import receive, upload_slots
+from wavebench.web.upload import receive
 
 _AUTH = {401: {"model": ErrorResponse, "description": "no or invalid token"}}
 _ADMIN = {**_AUTH, 403: {"model": ErrorResponse, "description": "the token is not an admin token"}}
@@ -196,7 +196,7 @@ def create_router() -> APIRouter:
         try:
             # Receiving waits on the client, so it takes no turn (a slow client holds none up);
             # checking and storing are the work the turns bound.
-            async with upload_slots(request.app, settings.uploads_at_once):
+            async with request.app.state.upload_slots:
                 upload.spool.flush()
                 found = await run_in_threadpool(read_record, upload.spool.path, upload.filename or "the upload")
                 metadata = metadata_from_fields(upload.fields, upload.filename, principal, found)

@@ -8,6 +8,7 @@ accepts uploads, processes them and serves the results.
 
 from __future__ import annotations
 
+import asyncio
 from collections import Counter
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -117,6 +118,8 @@ def create_app(settings: WebSettings | None = None, pipeline: Pipeline | None = 
     app.state.templates = Jinja2Templates(directory=_HERE / "templates")
     app.state.templates.env.globals["api_prefix"] = API_PREFIX  # the scripts read it from the page
     app.state.fast_read_hits = Counter()
+    # Received uploads checked and stored at once (web/settings.py, uploads_at_once).
+    app.state.upload_slots = asyncio.Semaphore(settings.uploads_at_once)
     app.state.write_limits = {"token": RateLimiter(settings.write_limit_per_minute_token, "token"),
                               "address": RateLimiter(settings.write_limit_per_minute_address, "address")}
     if settings.fast_reads:

@@ -15,7 +15,6 @@ with a control character or a path separator is refused (400). A body without a 
 
 from __future__ import annotations
 
-import asyncio
 import unicodedata
 import zlib
 from collections.abc import AsyncIterator
@@ -80,16 +79,6 @@ class _SpoolingParser(MultiPartParser):
             part.file.file.close()
             part.file = UploadFile(self._spool, size=0, filename=part.file.filename,  # type: ignore[arg-type]
                                    headers=part.file.headers)
-
-
-def upload_slots(app, n: int) -> asyncio.Semaphore:
-    """The app's turns for received uploads: ``n`` are checked and stored at once
-    (``uploads_at_once``), the others wait for a turn. Made on first use, inside the app's event
-    loop."""
-    slots = getattr(app.state, "upload_slots", None)
-    if slots is None:
-        slots = app.state.upload_slots = asyncio.Semaphore(n)
-    return slots
 
 
 def check_filename(name: str, max_chars: int) -> str:

@@ -5,7 +5,6 @@ deployed AWS stack (a moto server with the bucket, queue and dead-letter queue o
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -110,24 +109,18 @@ class Deployed:
 
 
 @pytest.fixture(scope="module")
-def deployed(moto_endpoint, tmp_path_factory) -> Iterator[Deployed]:
-    from wavebench.pipeline.factories import s3_client, sqs_client
-    from wavebench.pipeline.provision import provision
+def deployed(moto_endpoint, tmp_path_factory, worker_tools) -> Iterator[Deployed]:
     from wavebench.pipeline.settings import PipelineSettings
 
     bucket = "wavebench-runs-123456789012"  # docs/aws.md's example name, on this moto server only
     queue = f"wavebench-runs-{uuid.uuid4().hex[:8]}"
-    settings = PipelineSettings(data_dir=tmp_path_factory.mktemp("deployed-worker"), store="s3", bucket=bucket,
-                                s3_endpoint_url=moto_endpoint, queue_url=f"{moto_endpoint}/000000000000/{queue}",
-                                wait_time_s=1, poll_interval_s=0.1, reproduce=False)
-    res = provision(s3_client(settings), sqs_client(settings), bucket=bucket, queue_name=queue, max_receives=3,
-                    visibility_timeout_s=60)
-    settings = settings.model_copy(update={"queue_url": res.queue_url})
+    settings, res = worker_tools.provisioned(PipelineSettings(
+        data_dir=tmp_path_factory.mktemp("deployed-worker"), store="s3", bucket=bucket, s3_endpoint_url=moto_endpoint,
+        queue_url=f"{moto_endpoint}/000000000000/{queue}", wait_time_s=1, poll_interval_s=0.1, reproduce=False),
+        visibility_timeout_s=60)
     log = tmp_path_factory.mktemp("deployed-log") / "worker.log"
     with log.open("w") as out:
-        env = {**os.environ, **{f"WAVEBENCH_{k.upper()}": str(v) for k, v in settings.model_dump().items()
-                                if v is not None}}
-        worker = subprocess.Popen([sys.executable, "-m", "wavebench.cli", "worker"], env=env,
+        worker = subprocess.Popen(worker_tools.command(), env=worker_tools.env(settings),
                                   stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         yield Deployed(endpoint=moto_endpoint, bucket=bucket, queue_url=res.queue_url, dlq_url=res.dlq_url)

@@ -15,9 +15,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "web"))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from conftest import start_held_worker, worker_command  # noqa: E402
 from trajectories import ring_wave, write  # noqa: E402
 
 from wavebench.pipeline.records import RunMetadata  # noqa: E402
@@ -48,13 +46,13 @@ def _statuses(settings: PipelineSettings, ids: list[str]) -> dict[str, str]:
         pipeline.close()
 
 
-def test_a_held_run_leaves_the_other_queued_runs_to_the_other_consumer(tmp_path) -> None:
+def test_a_held_run_leaves_the_other_queued_runs_to_the_other_consumer(tmp_path, worker_tools) -> None:
     settings = PipelineSettings(data_dir=tmp_path / "data", reproduce=False)
     ids = _queue_runs(tmp_path, settings)
     env = {k: v for k, v in os.environ.items() if not k.startswith("WAVEBENCH_")} | {"WAVEBENCH_REPRODUCE": "false"}
-    args = worker_command("--server-consumer", "--data", str(settings.data_dir))
-    held, writer = start_held_worker(args, env, tmp_path / "hold")  # returns once it holds its first run
-    other = subprocess.Popen(worker_command("--server-consumer", "--no-housekeeping", "--data", str(settings.data_dir)),
+    args = worker_tools.command("--server-consumer", "--data", str(settings.data_dir))
+    held, writer = worker_tools.start_held(args, env, tmp_path / "hold")  # returns once it holds its first run
+    other = subprocess.Popen(worker_tools.command("--server-consumer", "--no-housekeeping", "--data", str(settings.data_dir)),
                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120

@@ -233,6 +233,9 @@ def test_a_worker_rides_out_an_outage_mid_run_and_recovers_by_itself(via, forwar
         restored = time.monotonic()
         wait_for(lambda: {r.run_id: r.status for r in pipeline.list_runs()} == dict.fromkeys(runs, "done"), 120, 0.1)
         recovered_s = time.monotonic() - restored
+        # The message the outage kept from being given back comes again when its lease ends, and
+        # the consumer still running settles it: nothing is left on the queue, nothing dead.
+        wait_for(lambda: pipeline.queue.counts() == {"visible": 0, "in_flight": 0, "dead": 0}, 60, 0.2)
     finally:
         consumer.stop()
         pipeline.close()

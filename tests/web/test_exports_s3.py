@@ -47,21 +47,18 @@ class OnS3:
 
 
 @pytest.fixture(scope="module")
-def on_s3(moto_endpoint, tmp_path_factory) -> Iterator[OnS3]:
-    from wavebench.pipeline.factories import s3_client, sqs_client
-    from wavebench.pipeline.provision import provision
+def on_s3(moto_endpoint, tmp_path_factory, worker_tools) -> Iterator[OnS3]:
+    from wavebench.pipeline.factories import s3_client
     from wavebench.pipeline.service import create_pipeline
     from wavebench.web.app import create_app
     from wavebench.web.settings import WebSettings
 
     name = f"wb-exports-{uuid.uuid4().hex[:8]}"
     tmp = tmp_path_factory.mktemp("exports-s3")
-    settings = WebSettings(data_dir=tmp / "data", store="s3", bucket=name, s3_endpoint_url=moto_endpoint,
-                           queue_url=f"{moto_endpoint}/000000000000/{name}", reproduce=False, wait_time_s=1,
-                           poll_interval_s=0.05, run_consumer=False)
-    res = provision(s3_client(settings), sqs_client(settings), bucket=name, queue_name=name, max_receives=3,
-                    visibility_timeout_s=30)
-    settings = settings.model_copy(update={"queue_url": res.queue_url})
+    settings, _ = worker_tools.provisioned(WebSettings(
+        data_dir=tmp / "data", store="s3", bucket=name, s3_endpoint_url=moto_endpoint,
+        queue_url=f"{moto_endpoint}/000000000000/{name}", reproduce=False, wait_time_s=1, poll_interval_s=0.05,
+        run_consumer=False), visibility_timeout_s=30)
     run_file = write(road_wave(SCENARIO, amplitude=2.0, spacing=60.0), tmp / "run.parquet")
     pipeline = create_pipeline(settings)
     try:
