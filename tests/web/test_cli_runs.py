@@ -51,7 +51,7 @@ def test_runs_lists_filters_and_prints_json(server):
             "submitted_at"} <= set(listed[0])
 
     mine = json.loads(cli("runs", "--url", server.url, "--submitter", "lab-b", "--json").stdout)
-    assert [r["run_id"] for r in mine] == [seeded.smooth]  # the server has no submitter filter: ours
+    assert [r["run_id"] for r in mine] == [seeded.smooth]  # filtered by the server
     assert len(json.loads(cli("runs", "--url", server.url, "--limit", "1", "--json").stdout)) == 1
     none = cli("runs", "--url", server.url, "--scenario", "no-such-scenario-v1", "--json")
     assert none.returncode == 0 and json.loads(none.stdout) == []

@@ -67,11 +67,10 @@ def register(app: typer.Typer) -> None:
         if status is not None and status not in STATUSES:
             raise typer.BadParameter(f"unknown status {status!r}; use one of {', '.join(STATUSES)}",
                                      param_hint="--status")
-        query: dict[str, object] = {"limit": SERVER_LIMIT if submitter else limit}
-        if scenario:
-            query["scenario"] = scenario
-        if status:
-            query["status"] = status
+        query: dict[str, object] = {"limit": limit}
+        for name, value in (("scenario", scenario), ("status", status), ("submitter", submitter)):
+            if value:
+                query[name] = value
         try:
             with connect(url, token) as client:
                 listed = client.get(f"{API_PREFIX}/runs", **query)
@@ -81,9 +80,6 @@ def register(app: typer.Typer) -> None:
         except httpx.TransportError as exc:
             typer.echo(f"error: cannot reach {url}: {exc} (is `wavebench serve` running there?)", err=True)
             raise typer.Exit(exit_codes.FAILED) from None
-        if submitter:  # the server filters by scenario and status only
-            listed = [r for r in listed if r.get("submitter") == submitter]
-        listed = listed[:limit]
         if as_json:
             print_json(listed)
             return
