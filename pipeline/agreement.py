@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 from wavebench.energy.distributions import DEFAULT_DISTRIBUTION
@@ -33,26 +33,6 @@ MIN_ENTRIES = 3
 
 def _finite(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def entry_means(rows: Iterable[Mapping[str, Any]], column: str = "fuel_economy_mpg") -> dict[str, float]:
-    """Each entry's mean of ``column`` over its current runs: what the leaderboard ranks by.
-
-    Args:
-        rows: the catalog's KPI rows of one scenario and distribution
-            (:meth:`wavebench.pipeline.catalog.Catalog.kpi_rows`); stale rows (older energy or query
-            version) are left out, as the leaderboard leaves them out.
-        column: the per-run figure.
-
-    Returns:
-        ``{entry_id: mean}`` for the entries with at least one finite value (an entry is keyed as
-        :func:`wavebench.pipeline.entries.rank_entries` keys it: its ``entry_id``, else its run id).
-    """
-    values: dict[str, list[float]] = defaultdict(list)
-    for row in rows:
-        if not row.get("stale") and _finite(row.get(column)):
-            values[row.get("entry_id") or row["run_id"]].append(float(row[column]))
-    return {entry: math.fsum(v) / len(v) for entry, v in values.items()}
 
 
 def best(means: Mapping[str, float]) -> str | None:
@@ -107,7 +87,7 @@ def agreement(means: Mapping[str, Mapping[str, float]], reference: str = REFEREN
     """The agreement of the order under ``reference`` with the order under every other distribution.
 
     Args:
-        means: ``{distribution_id: {entry_id: mean fleet mpg}}`` (:func:`entry_means`); a
+        means: ``{distribution_id: {entry_id: mean fleet mpg}}`` (:func:`scenario_means`); a
             distribution missing here compares no entries.
         reference: the distribution the others are compared with.
         registry: where the distributions, their families and fleet mixes come from.
@@ -128,16 +108,30 @@ def agreement(means: Mapping[str, Mapping[str, float]], reference: str = REFEREN
     return {"reference": reference, "reference_top_entry_id": best(base), "rows": rows}
 
 
+def scenario_means(catalog, scenario_id: str, registry: Registry = REGISTRY) -> dict[str, dict[str, float]]:
+    """Each entry's mean fleet mpg over its current runs, under every compared distribution: what
+    each distribution's leaderboard ranks by.
+
+    One catalog query for all distributions (:meth:`~wavebench.pipeline.catalog.Catalog.fleet_mpg_values`,
+    which reads the copies of entry id and fleet mpg kept beside each KPI row: about 20 ms for 500
+    runs under 15 distributions, against 60 ms to pull the same two values out of the rows' JSON).
+    Runs of older energy or query versions and values that are not finite are left out, as the
+    leaderboard leaves them out; an entry is keyed as :func:`wavebench.pipeline.entries.rank_entries`
+    keys it (its ``entry_id``, else its run id).
+
+    Returns:
+        ``{distribution_id: {entry_id: mean}}``, every compared distribution present.
+    """
+    values: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for distribution_id, entry_id, mpg in catalog.fleet_mpg_values(scenario_id):
+        if _finite(mpg):
+            values[distribution_id][entry_id].append(float(mpg))
+    return {d.id: {e: math.fsum(v) / len(v) for e, v in values.get(d.id, {}).items()}
+            for d in compared_distributions(registry)}
+
+
 def scenario_agreement(catalog, scenario_id: str, reference: str = REFERENCE,
                        registry: Registry = REGISTRY) -> dict[str, Any]:
-    """:func:`agreement` of one scenario's entries, from the catalog's fleet mpg of every distribution.
-
-    One catalog query for all distributions (:meth:`~wavebench.pipeline.catalog.Catalog.kpi_values`);
-    the leaderboard's cache keeps the answer until the catalog changes, so this runs once per
-    rendered leaderboard.
-    """
-    by_distribution: dict[str, list[dict[str, Any]]] = defaultdict(list)
-    for row in catalog.kpi_values(scenario_id, "fuel_economy_mpg"):
-        by_distribution[row["distribution_id"]].append(row)
-    means = {d.id: entry_means(by_distribution.get(d.id, ()), column="value") for d in compared_distributions(registry)}
-    return agreement(means, reference, registry)
+    """:func:`agreement` of one scenario's entries (:func:`scenario_means`); the leaderboard's cache
+    keeps the answer until the catalog changes, so this runs once per rendered ranking."""
+    return agreement(scenario_means(catalog, scenario_id, registry), reference, registry)

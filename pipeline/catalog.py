@@ -77,6 +77,7 @@ class Catalog:
         self._con.executescript(self._sql["schema"])
         if "reproduction" not in {r["name"] for r in self._con.execute(self._sql["columns"])}:
             self._con.execute("ALTER TABLE runs ADD COLUMN reproduction TEXT")  # a catalog from an older version
+        self._add_kpi_copies()
         self._lock = threading.Lock()  # the writer's
         self._idle: list[sqlite3.Connection] = []  # readers not in use (list pop/append are atomic)
         self._readers: list[sqlite3.Connection] = []  # every reader made, to close
@@ -85,6 +86,22 @@ class Catalog:
         self._revision_lock = threading.Lock()
         self._last_revision: int | None = None
         self._rankings: dict[str, int] = {}  # ranking revision per scenario, read at _last_revision
+
+    def _add_kpi_copies(self) -> None:
+        """Give a catalog from before ``run_kpis.fleet_mpg`` its two copied columns, filled, in one
+        transaction (another process may be opening the same file: the check is made under the lock)."""
+        if "fleet_mpg" in {r["name"] for r in self._con.execute(self._sql["kpi_columns"])}:
+            return
+        self._con.execute("BEGIN IMMEDIATE")
+        try:
+            if "fleet_mpg" not in {r["name"] for r in self._con.execute(self._sql["kpi_columns"])}:
+                for statement in self._sql["add_kpi_copies"].split(";"):
+                    if statement.strip():
+                        self._con.execute(statement)
+            self._con.execute("COMMIT")
+        except BaseException:
+            self._con.execute("ROLLBACK")
+            raise
 
     def _take_reader(self) -> sqlite3.Connection:
         try:
@@ -161,9 +178,11 @@ class Catalog:
                 if kpi_rows is not None:
                     self._con.execute(self._sql["delete_kpis"], {"run_id": doc["run_id"]})
                     for row in kpi_rows:
+                        stored = stored_row(row)
                         self._con.execute(self._sql["insert_kpi"], {
                             "run_id": doc["run_id"], "distribution_id": row["distribution_id"],
-                            "row": json.dumps(stored_row(row))})
+                            "row": json.dumps(stored), "entry_id": stored.get("entry_id"),
+                            "fleet_mpg": stored.get("fuel_economy_mpg")})
                 self._con.execute("COMMIT")
             except BaseException:
                 self._rollback()
@@ -214,13 +233,12 @@ class Catalog:
             out.append(row)
         return out
 
-    def kpi_values(self, scenario_id: str, column: str) -> list[dict]:
-        """One KPI column of every done run of a scenario under every distribution, in one query:
-        ``{distribution_id, run_id, entry_id, value, stale}`` per (run, distribution)."""
-        return [{"distribution_id": r["distribution_id"], "run_id": r["run_id"], "entry_id": r["entry_id"],
-                 "value": r["value"],
-                 "stale": r["energy_version"] != self.energy_version or r["query_version"] != self.query_version}
-                for r in self._exec("kpi_values", {"scenario_id": scenario_id, "column": column})]
+    def fleet_mpg_values(self, scenario_id: str) -> list[tuple[str, str, float]]:
+        """``(distribution_id, entry_id, fleet mpg)`` of every current, done run of a scenario under
+        every distribution, in one query that parses no JSON (a run without an entry id is keyed by
+        its run id; runs of other energy or query versions and runs without a finite mpg are left out)."""
+        return [tuple(r) for r in self._exec("fleet_mpg_values", {
+            "scenario_id": scenario_id, "energy_version": self.energy_version, "query_version": self.query_version})]
 
     def seed_runs(self, scenario_id: str, entry_id: str, seed: int) -> list[str]:
         """Ids of the live runs (queued, processing, done) of an entry with this seed, oldest first."""

@@ -134,7 +134,8 @@ def create_router() -> APIRouter:
                           "lists the runs awaiting re-processing, `rows` the ranked runs' KPI rows, and "
                           "`agreement` Kendall's tau between the ranking under fleet-mix-v1 and the ranking "
                           "under each other distribution."))
-    async def leaderboard(request: Request, pipeline: PipelineDep, cache: LeaderboardCacheDep, scenario_id: str,
+    async def leaderboard(request: Request, pipeline: PipelineDep, cache: LeaderboardCacheDep,
+                          settings: SettingsDep, scenario_id: str,
                           distribution: str = Query(DEFAULT_DISTRIBUTION, description="vehicle distribution id")
                           ) -> Response:
         # Registered first after /healthz: routes are matched in order, and this is the most read.
@@ -150,7 +151,8 @@ def create_router() -> APIRouter:
         def render() -> bytes:  # the agreement across distributions is cached beside it, once per revision
             return views.leaderboard(pipeline, scenario_id, distribution, cache, revision).model_dump_json().encode()
 
-        rendered = cache.peek(key, revision, render) or await run_in_threadpool(cache.get, key, revision, render)
+        rendered = cache.peek(key, revision, render) or await run_in_threadpool(cache.get, key, revision, render,
+                                                                                settings.render_wait_s)
         return cached_response(request, rendered)
 
     @api.get("/entries/{entry_id}", tags=["leaderboard"], response_model=EntryDetail,

@@ -10,9 +10,12 @@ merely old is served once more while one background thread renders its successor
 never wait on an age refresh. One reader computes a missing or outdated entry; the others do not
 wait for it: while it renders they get the body it replaces, when there is one (a burst of
 uploads moves the revision every few hundred milliseconds, and each re-render used to hold up
-every reader that arrived during it). Only the first read of a key waits for a render. So a
-change shows to the reader that renders it and to every reader after that render, and an
-answer is at most one render behind the catalog.
+every reader that arrived during it). Only the first read of a key waits for its whole render. The
+reader that starts a re-render waits for it at most ``wait_s`` (the leaderboard route passes
+``render_wait_s``, 0.05 s by default) and is then given the body it replaces, while the render goes
+on in a thread of its own and is kept when done: re-rendering 500 runs takes about 0.1 s, more
+on a busy machine, and every ranking change made one reader wait that long. So an answer is at
+most one render behind the catalog, and a change shows to every reader once its render is done.
 
 Each body is kept as bytes ready to send, gzip-compressed as well (a 1,000-run leaderboard is
 about 0.5 MB of JSON, 60 kB gzipped at the highest level, which costs nothing per request), with an ETag derived from its content, so that a client
@@ -143,7 +146,8 @@ class RenderCache:
                              name="render-cache-refresh").start()
         return entry.rendered
 
-    def get(self, key: Hashable, fingerprint: Hashable, render: Callable[[], bytes]) -> Rendered:
+    def get(self, key: Hashable, fingerprint: Hashable, render: Callable[[], bytes],
+            wait_s: float | None = None) -> Rendered:
         """The rendered body for ``key``.
 
         Cached when the fingerprint matches; when it matches but the entry is older than
@@ -151,6 +155,13 @@ class RenderCache:
         When another reader is rendering it, the body that render replaces (or, on a first
         read, the render once it is done). Otherwise rendered now; errors from ``render``
         propagate and nothing is cached.
+
+        Args:
+            wait_s: [s] when given and there is a body to replace, the render runs in a thread
+                of its own and this reader waits at most this long for it, then gets the body it
+                replaces (errors of a render that ends within the wait propagate; later ones are
+                logged and the entry is dropped, so the next reader renders again). None: wait
+                for the render, whatever it takes.
         """
         cached = self.peek(key, fingerprint, render)
         if cached is not None:
@@ -161,13 +172,43 @@ class RenderCache:
             if entry is not None:  # rendered by another reader now: not worth waiting for
                 return entry.rendered
             lock.acquire()
+        entry = self._entries.get(key)  # another reader may have rendered it meanwhile
+        if wait_s is not None and entry is not None and entry.fingerprint != fingerprint:
+            return self._render_within(key, fingerprint, render, lock, wait_s, entry.rendered)
         try:
-            entry = self._entries.get(key)  # another reader may have rendered it meanwhile
             if entry is not None and entry.fingerprint == fingerprint:
                 return entry.rendered
             return self._render(key, fingerprint, render)
         finally:
             lock.release()
+
+    def _render_within(self, key: Hashable, fingerprint: Hashable, render: Callable[[], bytes],
+                       lock: threading.Lock, wait_s: float, previous: Rendered) -> Rendered:
+        """Render in a thread that releases ``lock`` (held by the caller) when done; the render if
+        it is done within ``wait_s``, else ``previous``."""
+        finished, outcome = threading.Event(), {}
+
+        def work() -> None:
+            try:
+                outcome["rendered"] = self._render(key, fingerprint, render)
+            except BaseException as exc:  # the reader re-raises it if it still waits; logged either way
+                outcome["error"] = exc
+                log.exception("re-rendering %r failed", key)
+                self._entries.pop(key, None)  # the next reader renders again
+            finally:
+                lock.release()
+                finished.set()
+
+        try:
+            threading.Thread(target=work, daemon=True, name="render-cache-render").start()
+        except BaseException:
+            lock.release()
+            raise
+        if not finished.wait(max(0.0, wait_s)):
+            return previous
+        if "error" in outcome:
+            raise outcome["error"]
+        return outcome["rendered"]
 
     def clear(self) -> None:
         """Forget every entry (after a change this process made and wants visible at once)."""

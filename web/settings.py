@@ -27,6 +27,9 @@ class WebSettings(PipelineSettings):
             turn (receiving the body takes none: a slow client holds no turn). The provenance
             check and the store write of an upload run on threads that take the interpreter in
             turns with the event loop, so fifty at once made every read wait behind fifty threads.
+        render_wait_s: [s] longest the reader that starts a leaderboard's re-render waits for it
+            before it is given the body the render replaces (:mod:`wavebench.web.cache`); the
+            render goes on and is served once done. A first render is always waited for.
     """
 
     run_consumer: bool = True
@@ -35,3 +38,4 @@ class WebSettings(PipelineSettings):
     write_limit_per_minute_token: int = Field(default=120, ge=0)
     write_limit_per_minute_address: int = Field(default=600, ge=0)
     uploads_at_once: int = Field(default=4, ge=1, le=1024)
+    render_wait_s: float = Field(default=0.05, ge=0.0, le=60.0)

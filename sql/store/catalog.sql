@@ -24,6 +24,8 @@ CREATE TABLE IF NOT EXISTS run_kpis (
     run_id          TEXT NOT NULL,
     distribution_id TEXT NOT NULL,
     row             TEXT NOT NULL,    -- JSON of one run_kpis row: the columns of wavebench.pipeline.kpi_columns
+    entry_id        TEXT,             -- the row's entry_id and fuel_economy_mpg [mpg] again, so that the
+    fleet_mpg       REAL,             -- agreement across distributions reads them without parsing the row
     PRIMARY KEY (run_id, distribution_id)
 );
 CREATE TABLE IF NOT EXISTS baselines (
@@ -89,6 +91,15 @@ ON CONFLICT (run_id) DO UPDATE SET
 -- The runs table's columns (a catalog file from before a column was added gets it added).
 SELECT name FROM pragma_table_info('runs');
 
+-- name: kpi_columns
+SELECT name FROM pragma_table_info('run_kpis');
+
+-- name: add_kpi_copies
+-- A catalog from before run_kpis kept entry_id and fleet_mpg beside the row: add and fill them.
+ALTER TABLE run_kpis ADD COLUMN entry_id TEXT;
+ALTER TABLE run_kpis ADD COLUMN fleet_mpg REAL;
+UPDATE run_kpis SET entry_id = json_extract(row, '$.entry_id'), fleet_mpg = json_extract(row, '$.fuel_economy_mpg');
+
 -- name: has_kpis
 SELECT 1 FROM run_kpis WHERE run_id = :run_id LIMIT 1;
 
@@ -96,7 +107,8 @@ SELECT 1 FROM run_kpis WHERE run_id = :run_id LIMIT 1;
 DELETE FROM run_kpis WHERE run_id = :run_id;
 
 -- name: insert_kpi
-INSERT OR REPLACE INTO run_kpis (run_id, distribution_id, row) VALUES (:run_id, :distribution_id, :row);
+INSERT OR REPLACE INTO run_kpis (run_id, distribution_id, row, entry_id, fleet_mpg)
+VALUES (:run_id, :distribution_id, :row, :entry_id, :fleet_mpg);
 
 -- name: get_run
 SELECT r.*, (b.run_id IS NOT NULL) AS is_baseline
@@ -118,14 +130,15 @@ LEFT JOIN baselines b ON b.scenario_id = r.scenario_id AND b.run_id = r.run_id
 WHERE r.scenario_id = :scenario_id AND r.status = 'done' AND k.distribution_id = :distribution_id
 ORDER BY r.created_at, r.run_id;
 
--- name: kpi_values
--- One figure of every done run of a scenario under every distribution, without parsing the rows
--- in Python: what the agreement across energy models ranks by.
-SELECT k.distribution_id, k.run_id, json_extract(k.row, '$.entry_id') AS entry_id,
-       json_extract(k.row, '$.' || :column) AS value, r.energy_version, r.query_version
+-- name: fleet_mpg_values
+-- The fleet mpg of every current, done run of a scenario under every distribution, from the copies
+-- beside the rows (no JSON parsed): what the agreement across energy models ranks by. Runs of
+-- another energy-model or query version are left out, as the leaderboard leaves them out.
+SELECT k.distribution_id, COALESCE(k.entry_id, k.run_id) AS entry_id, k.fleet_mpg
 FROM run_kpis k
 JOIN runs r ON r.run_id = k.run_id
-WHERE r.scenario_id = :scenario_id AND r.status = 'done';
+WHERE r.scenario_id = :scenario_id AND r.status = 'done' AND k.fleet_mpg IS NOT NULL
+  AND r.energy_version = :energy_version AND r.query_version = :query_version;
 
 -- name: seed_runs
 -- Live runs (queued, processing or done) of one entry with one seed, oldest first.

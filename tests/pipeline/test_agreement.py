@@ -18,8 +18,9 @@ from wavebench.pipeline.agreement import (
     agreement,
     compare,
     compared_distributions,
-    entry_means,
+    scenario_means,
 )
+from wavebench.pipeline.catalog import Catalog
 
 #: Four entries, best first under the reference.
 REF = {"a": 24.0, "b": 23.0, "c": 22.0, "d": 21.0}
@@ -70,15 +71,35 @@ def test_only_entries_under_both_count_and_fewer_than_three_give_no_tau():
     assert three["n_entries"] == 3 and three["tau"] == pytest.approx(1 / 3)  # 2 concordant, 1 discordant
 
 
-def _row(entry, run, mpg, *, stale=False, entry_id=True):
-    return {"run_id": run, "entry_id": entry if entry_id else None, "fuel_economy_mpg": mpg, "stale": stale}
+def _done(catalog, run, entry, mpg, *, energy_version="e1", distributions=("fleet-mix-v1", "all-rav4-2019")):
+    doc = {"run_id": run, "scenario_id": "ring-22-v1", "status": "done", "created_at": "2026-01-01T00:00:00",
+           "updated_at": "2026-01-01T00:00:00", "energy_version": energy_version, "query_version": "q1"}
+    rows = [{"distribution_id": d, "run_id": run, "entry_id": entry, "fuel_economy_mpg": mpg} for d in distributions]
+    catalog.upsert(doc, {"scenario_id": "ring-22-v1", "entry_id": entry}, {}, rows, None)
 
 
-def test_entry_means_are_over_the_current_finite_runs_as_ranked():
-    rows = [_row("a", "r1", 20.0), _row("a", "r2", 22.0), _row("a", "r3", 90.0, stale=True),
-            _row("b", "r4", None), _row("b", "r5", float("nan")), _row("c", "r6", 18.5),
-            _row(None, "r7", 17.0, entry_id=False)]
-    assert entry_means(rows) == {"a": 21.0, "c": 18.5, "r7": 17.0}
+def test_entry_means_are_over_the_current_finite_runs_as_ranked_and_survive_an_older_catalog(tmp_path):
+    path = tmp_path / "catalog.sqlite"
+    catalog = Catalog(path, energy_version="e1", query_version="q1")
+    try:
+        for run, entry, mpg in [("r1", "a", 20.0), ("r2", "a", 22.0), ("r4", "b", None), ("r5", "b", float("nan")),
+                                ("r6", "c", 18.5), ("r7", None, 17.0)]:
+            _done(catalog, run, entry, mpg)
+        _done(catalog, "r3", "a", 90.0, energy_version="e0")  # stale: awaiting re-processing, not ranked
+        expected = {"a": 21.0, "c": 18.5, "r7": 17.0}
+        means = scenario_means(catalog, "ring-22-v1")
+        assert means["fleet-mix-v1"] == means["all-rav4-2019"] == expected
+        assert means["all-compact-sedan"] == {} and set(means) == {d.id for d in compared_distributions()}
+        # A catalog written before the copies beside the rows existed gets them, filled from the rows.
+        catalog._con.execute("ALTER TABLE run_kpis DROP COLUMN entry_id")
+        catalog._con.execute("ALTER TABLE run_kpis DROP COLUMN fleet_mpg")
+    finally:
+        catalog.close()
+    reopened = Catalog(path, energy_version="e1", query_version="q1")
+    try:
+        assert scenario_means(reopened, "ring-22-v1")["fleet-mix-v1"] == expected
+    finally:
+        reopened.close()
 
 
 def test_rows_list_each_family_fleet_mix_first_then_the_per_class_ones():

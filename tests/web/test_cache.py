@@ -107,3 +107,59 @@ def test_while_one_reader_renders_a_new_revision_the_others_get_the_body_it_repl
     assert cache.get("k", 2, never).body == b"new"
     assert cache.fresh("k", 3) is None  # outdated and nobody rendering: the route renders
 
+
+
+def test_the_reader_that_starts_a_re_render_waits_at_most_wait_s_and_the_render_is_kept():
+    cache = RenderCache(max_age_s=60)
+    cache.get("k", 1, lambda: b"old")
+    release, started = threading.Event(), threading.Event()
+
+    def slow():
+        started.set()
+        assert release.wait(timeout=10)
+        return b"new"
+
+    # The reader that starts revision 2's render is answered with revision 1's body once its
+    # wait is over, while the render goes on in its own thread.
+    assert cache.get("k", 2, slow, wait_s=0.01).body == b"old"
+    assert started.wait(timeout=10)
+    assert cache.fresh("k", 2).body == b"old"  # still rendering: the body it replaces
+
+    def never() -> bytes:
+        raise AssertionError("a second render")
+
+    assert cache.get("k", 2, never, wait_s=0.01).body == b"old"
+    release.set()
+    for t in threading.enumerate():
+        if t.name == "render-cache-render":
+            t.join(timeout=10)
+    assert cache.get("k", 2, never, wait_s=0.01).body == b"new"
+    # A render done within the wait is what the reader gets; a first read always waits.
+    assert cache.get("k", 3, lambda: b"quick", wait_s=10).body == b"quick"
+    assert cache.get("first", 1, lambda: b"only", wait_s=0).body == b"only"
+
+
+def test_a_re_render_that_fails_within_the_wait_raises_and_one_that_fails_later_is_dropped():
+    cache = RenderCache(max_age_s=60)
+    cache.get("k", 1, lambda: b"old")
+
+    def broken():
+        raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError, match="boom"):
+        cache.get("k", 2, broken, wait_s=10)
+    cache.get("k", 2, lambda: b"fixed")
+    release = threading.Event()
+
+    def late():
+        assert release.wait(timeout=10)
+        raise RuntimeError("late")
+
+    assert cache.get("k", 3, late, wait_s=0.01).body == b"fixed"
+    release.set()
+    for t in threading.enumerate():
+        if t.name == "render-cache-render":
+            t.join(timeout=10)
+    # The failed render left no entry: the next reader renders (and waits, there being no body).
+    assert cache.fresh("k", 3) is None
+    assert cache.get("k", 3, lambda: b"again", wait_s=0).body == b"again"
