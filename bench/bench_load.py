@@ -212,7 +212,8 @@ def check_exactly_once(url: str, accepted: list[str], settle_s: float) -> dict[s
         lost = [r for r in accepted if r not in statuses]
         twice = [r for r in accepted if listed.count(r) != 1]
         not_done = [r for r in accepted if statuses.get(r) != "done"]
-        rows = c.get(f"/api/v1/leaderboard/{SCENARIO}").json()["rows"]
+        # no-cache: the ranking as it is now (a reader without it may get the body a re-render replaces)
+        rows = c.get(f"/api/v1/leaderboard/{SCENARIO}", headers={"Cache-Control": "no-cache"}).json()["rows"]
         per_run = {r: sum(1 for row in rows if row["run_id"] == r) for r in accepted}
     if lost or twice or not_done or any(n != 1 for n in per_run.values()):
         raise SystemExit(f"runs lost {lost[:5]}, listed twice {twice[:5]}, not done {not_done[:5]} "

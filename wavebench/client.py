@@ -278,7 +278,10 @@ class Client:
 
         if rows not in ("entries", "runs"):
             raise ValueError(f"rows must be 'entries' or 'runs', got {rows!r}")
-        board = self.get(f"{API_PREFIX}/leaderboard/{scenario}", distribution=distribution)
+        # no-cache: the ranking of the catalog as it is now, with a run that just finished, not the
+        # body a re-render in progress replaces (what a burst of readers is given meanwhile)
+        board = self._json(self._http.get(f"{API_PREFIX}/leaderboard/{scenario}", params={"distribution": distribution},
+                                          headers={"Cache-Control": "no-cache"}))
         return pd.json_normalize(board["entries"] if rows == "entries" else board["rows"])
 
 

@@ -23,7 +23,7 @@ from wavebench.pipeline.records import RunStatus
 from wavebench.pipeline.service import Pipeline
 from wavebench.web import exports, plots, views
 from wavebench.web.cache import RenderCache
-from wavebench.web.conditional import cached_response
+from wavebench.web.conditional import cached_response, wants_current
 from wavebench.web.deps import LeaderboardCacheDep, PipelineDep, SettingsDep, WritingAdmin, WritingSubmitter
 from wavebench.web.fastpath import PASS, CachedRead
 from wavebench.web.paths import API_PREFIX
@@ -151,8 +151,11 @@ def create_router() -> APIRouter:
         def render() -> bytes:  # the agreement across distributions is cached beside it, once per revision
             return views.leaderboard(pipeline, scenario_id, distribution, cache, revision).model_dump_json().encode()
 
-        rendered = cache.peek(key, revision, render) or await run_in_threadpool(cache.get, key, revision, render,
-                                                                                settings.render_wait_s)
+        # Cache-Control: no-cache asks for this revision itself, not the body a render replaces.
+        current_only = wants_current(request.headers.get("cache-control"))
+        wait_s = None if current_only else settings.render_wait_s
+        rendered = (cache.peek(key, revision, render, current_only)
+                    or await run_in_threadpool(cache.get, key, revision, render, wait_s))
         return cached_response(request, rendered)
 
     @api.get("/entries/{entry_id}", tags=["leaderboard"], response_model=EntryDetail,

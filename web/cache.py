@@ -16,6 +16,9 @@ reader that starts a re-render waits for it at most ``wait_s`` (the leaderboard 
 on in a thread of its own and is kept when done: re-rendering 500 runs takes about 0.1 s, more
 on a busy machine, and every ranking change made one reader wait that long. So an answer is at
 most one render behind the catalog, and a change shows to every reader once its render is done.
+A reader that must see its own change (``Cache-Control: no-cache`` on the request, which the
+Python client sends) waits for the render in progress instead (``wait_s=None``), as does the
+agreement shared by a scenario's leaderboards, which must be that of the revision rendered.
 
 Each body is kept as bytes ready to send, gzip-compressed as well (a 1,000-run leaderboard is
 about 0.5 MB of JSON, 60 kB gzipped at the highest level, which costs nothing per request), with an ETag derived from its content, so that a client
@@ -109,9 +112,10 @@ class RenderCache:
         finally:
             lock.release()
 
-    def fresh(self, key: Hashable, fingerprint: Hashable) -> Rendered | None:
+    def fresh(self, key: Hashable, fingerprint: Hashable, current_only: bool = False) -> Rendered | None:
         """The cached body for ``key`` when its fingerprint matches and it is younger than
-        ``max_age_s``, else None; never blocks, never renders, never starts a refresh.
+        ``max_age_s`` (or, unless ``current_only``, the body a render in progress replaces), else
+        None; never blocks, never renders, never starts a refresh.
 
         What :mod:`wavebench.web.fastpath` answers from: anything else (a miss, an old entry, an error)
         is left to the route, which owns rendering and refreshing.
@@ -119,7 +123,7 @@ class RenderCache:
         entry = self._entries.get(key)
         if entry is None or time.monotonic() - entry.made_at > self.max_age_s:
             return None
-        if entry.fingerprint != fingerprint and not self._rendering(key):
+        if entry.fingerprint != fingerprint and (current_only or not self._rendering(key)):
             return None
         return entry.rendered
 
@@ -128,9 +132,10 @@ class RenderCache:
         lock = self._locks.get(key)
         return lock is not None and lock.locked()
 
-    def peek(self, key: Hashable, fingerprint: Hashable, render: Callable[[], bytes]) -> Rendered | None:
-        """The cached body for ``key`` when its fingerprint matches, or when another reader is
-        rendering its successor; else None. Never blocks.
+    def peek(self, key: Hashable, fingerprint: Hashable, render: Callable[[], bytes],
+             current_only: bool = False) -> Rendered | None:
+        """The cached body for ``key`` when its fingerprint matches, or (unless ``current_only``)
+        when another reader is rendering its successor; else None. Never blocks.
 
         An entry older than ``max_age_s`` is still returned while a background thread renders
         its successor with ``render``. Lets an event loop answer hits itself and hand only
@@ -140,7 +145,7 @@ class RenderCache:
         if entry is None:
             return None
         if entry.fingerprint != fingerprint:  # outdated: usable only while its successor renders
-            return entry.rendered if self._rendering(key) else None
+            return entry.rendered if self._rendering(key) and not current_only else None
         if time.monotonic() - entry.made_at > self.max_age_s and not self._lock(key).locked():
             threading.Thread(target=self._refresh, args=(key, fingerprint, render), daemon=True,
                              name="render-cache-refresh").start()
@@ -152,28 +157,30 @@ class RenderCache:
 
         Cached when the fingerprint matches; when it matches but the entry is older than
         ``max_age_s``, the old body is returned and a background thread renders a new one.
-        When another reader is rendering it, the body that render replaces (or, on a first
-        read, the render once it is done). Otherwise rendered now; errors from ``render``
+        Otherwise rendered now (or, by ``wait_s``, a little later); errors from ``render``
         propagate and nothing is cached.
 
         Args:
-            wait_s: [s] when given and there is a body to replace, the render runs in a thread
-                of its own and this reader waits at most this long for it, then gets the body it
-                replaces (errors of a render that ends within the wait propagate; later ones are
-                logged and the entry is dropped, so the next reader renders again). None: wait
-                for the render, whatever it takes.
+            wait_s: [s] None: the body of ``fingerprint`` itself, waiting for a render in progress
+                or rendering it (what a reader that must see its own change asks for). A number:
+                while another reader renders, the body that render replaces at once; and when this
+                reader starts the render and there is a body to replace, the render runs in a
+                thread of its own and this reader waits at most ``wait_s`` for it, then gets the
+                body it replaces (an error of a render that ends within the wait propagates; a later
+                one is logged and the entry dropped, so the next reader renders again).
         """
-        cached = self.peek(key, fingerprint, render)
+        current_only = wait_s is None
+        cached = self.peek(key, fingerprint, render, current_only)
         if cached is not None:
             return cached
         lock = self._lock(key)
-        if not lock.acquire(blocking=False):
+        if current_only or not lock.acquire(blocking=False):
             entry = self._entries.get(key)
-            if entry is not None:  # rendered by another reader now: not worth waiting for
+            if entry is not None and not current_only:  # rendered by another reader now: not worth waiting for
                 return entry.rendered
             lock.acquire()
         entry = self._entries.get(key)  # another reader may have rendered it meanwhile
-        if wait_s is not None and entry is not None and entry.fingerprint != fingerprint:
+        if not current_only and entry is not None and entry.fingerprint != fingerprint:
             return self._render_within(key, fingerprint, render, lock, wait_s, entry.rendered)
         try:
             if entry is not None and entry.fingerprint == fingerprint:

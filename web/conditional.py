@@ -47,6 +47,16 @@ def accepts_gzip(accept_encoding: str) -> bool:
     return wildcard
 
 
+def wants_current(cache_control: str | bytes | None) -> bool:
+    """Whether a request's ``Cache-Control`` holds ``no-cache`` (RFC 9111 §5.2.1.4): the client
+    wants the current revision itself, not the body a render in progress replaces."""
+    if not cache_control:
+        return False
+    if isinstance(cache_control, bytes):
+        cache_control = cache_control.decode("latin-1")
+    return any(d.strip().partition("=")[0].strip().lower() == "no-cache" for d in cache_control.split(","))
+
+
 def etag_matches(if_none_match: str, etags: tuple[str, ...]) -> bool:
     """Whether an ``If-None-Match`` value names one of ``etags`` (weak comparison, or ``*``)."""
     if if_none_match.strip() == "*":

@@ -9,7 +9,8 @@ cache with the same fingerprint the route uses, and sends bytes built once per c
 the route's own code (:func:`wavebench.web.conditional.wire`), so both answer identically, header for
 header; about 12 µs of Python per hit, most of it reading the catalog's revision.
 
-It only ever answers a *fresh* hit: a miss, an entry past its age limit, an unknown scenario or
+It only ever answers a *fresh* hit (or, while a render of the current revision is in progress,
+the body it replaces, as the route would, unless the request says ``Cache-Control: no-cache``): a miss, an entry past its age limit, an unknown scenario or
 distribution, a query it does not recognise, a remote store (whose revision needs a listing),
 a ``HEAD``: all of these go on to the route, which renders, refreshes and reports errors in the
 one error shape. So invalidation is the route's: when a new, re-processed, deleted or
@@ -29,7 +30,7 @@ from urllib.parse import parse_qsl
 from starlette.types import Scope, Send
 
 from wavebench.web.cache import RenderCache
-from wavebench.web.conditional import Wire, accepts_gzip, etag_matches, wire
+from wavebench.web.conditional import Wire, accepts_gzip, etag_matches, wants_current, wire
 
 log = logging.getLogger(__name__)
 
@@ -106,17 +107,19 @@ class FastReads:
             fingerprint = read.fingerprint(segment)
             if fingerprint is PASS:
                 return None
-            rendered = read.cache.fresh(read.key(segment, value), fingerprint)
-            if rendered is None:
-                return None
-            accept_encoding = if_none_match = b""
+            accept_encoding = if_none_match = cache_control = b""
             for name, header in scope["headers"]:  # the first of repeated headers, as Starlette reads them
                 if name == b"accept-encoding" and not accept_encoding:
                     accept_encoding = header
                 elif name == b"if-none-match" and not if_none_match:
                     if_none_match = header
+                elif name == b"cache-control" and not cache_control:
+                    cache_control = header
                 elif name == b"origin" and self.pass_origin:
                     return None
+            rendered = read.cache.fresh(read.key(segment, value), fingerprint, _current(cache_control))
+            if rendered is None:
+                return None
             not_modified = bool(if_none_match) and etag_matches(
                 if_none_match.decode("latin-1"), (rendered.etag, rendered.gzip_etag))
             self.hits[read.name] += 1
@@ -128,6 +131,11 @@ class FastReads:
 def _gzip_ok(accept_encoding: bytes) -> bool:
     # Browsers send one of a handful of values; parsing each once is enough.
     return accepts_gzip(accept_encoding.decode("latin-1"))
+
+
+@lru_cache(maxsize=256)
+def _current(cache_control: bytes) -> bool:
+    return wants_current(cache_control)
 
 
 @lru_cache(maxsize=256)

@@ -275,9 +275,11 @@ def _agreement_key(scenario_id: str) -> tuple[str, str, str]:
 
 def shared_agreement(pipeline: Pipeline, scenario_id: str, cache: RenderCache, revision: Hashable) -> Agreement:
     """:func:`agreement`, kept in the leaderboard cache under the catalog's revision: it is the same for
-    every distribution's leaderboard, so the fifteen or so of a scenario compute it once between changes."""
+    every distribution's leaderboard, so the fifteen or so of a scenario compute it once between changes.
+    Always that of ``revision`` (never the body a render in progress replaces): it goes into a body
+    cached under ``revision``."""
     rendered = cache.get(_agreement_key(scenario_id), revision,
-                         lambda: agreement(pipeline, scenario_id).model_dump_json().encode())
+                         lambda: agreement(pipeline, scenario_id).model_dump_json().encode(), wait_s=None)
     return Agreement.model_validate_json(rendered.body)
 
 

@@ -99,11 +99,20 @@ def test_while_one_reader_renders_a_new_revision_the_others_get_the_body_it_repl
     def never() -> bytes:
         raise AssertionError("a second render")
 
-    assert cache.get("k", 2, never).body == b"old"
+    assert cache.get("k", 2, never, wait_s=0.05).body == b"old"
     assert cache.peek("k", 2, never).body == b"old"
     assert cache.fresh("k", 2).body == b"old"
+    # A reader that must see revision 2 itself waits for that render and gets its body.
+    assert cache.fresh("k", 2, current_only=True) is None and cache.peek("k", 2, never, current_only=True) is None
+    current = []
+    waiter = threading.Thread(target=lambda: current.append(cache.get("k", 2, never).body))
+    waiter.start()
+    waiter.join(timeout=0.2)
+    assert waiter.is_alive() and current == []  # still held by the render
     release.set()
     renderer.join(timeout=10)
+    waiter.join(timeout=10)
+    assert current == [b"new"]
     assert cache.get("k", 2, never).body == b"new"
     assert cache.fresh("k", 3) is None  # outdated and nobody rendering: the route renders
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import gzip
+import threading
 import time
 
 import httpx
@@ -18,7 +19,7 @@ from conftest import SCENARIO, serving
 
 from wavebench.web.app import create_app
 from wavebench.web.cache import RenderCache
-from wavebench.web.conditional import wire
+from wavebench.web.conditional import wants_current, wire
 from wavebench.web.fastpath import CachedRead, FastReads, _only_param
 from wavebench.web.paths import API_PREFIX
 
@@ -231,3 +232,42 @@ def test_a_failing_fingerprint_leaves_the_request_to_the_route():
 
     scope = {"type": "http", "method": "GET", "path": "/x/s", "query_string": b"", "headers": []}
     assert asyncio.run(reads.answer(scope, send)) is False and sent == [] and not reads.hits
+
+
+def test_during_a_re_render_the_fast_path_sends_the_body_it_replaces_unless_told_no_cache():
+    cache = RenderCache(max_age_s=60)
+    cache.get(("s", "d"), 1, lambda: b'{"old": 1}')
+    reads = FastReads([CachedRead(name="x", prefix="/x/", cache=cache, key=lambda s, d: (s, d),
+                                  fingerprint=lambda _s: 2, param="distribution", default="d",
+                                  media_type="application/json")])
+    started, release = threading.Event(), threading.Event()
+
+    def slow() -> bytes:
+        started.set()
+        assert release.wait(timeout=10)
+        return b'{"new": 1}'
+
+    renderer = threading.Thread(target=lambda: cache.get(("s", "d"), 2, slow))
+    renderer.start()
+    try:
+        assert started.wait(timeout=10)
+
+        def ask(headers):
+            sent = []
+
+            async def send(message):
+                sent.append(message)
+
+            scope = {"type": "http", "method": "GET", "path": "/x/s", "query_string": b"", "headers": headers}
+            return asyncio.run(reads.answer(scope, send)), sent
+
+        answered, sent = ask([])
+        assert answered and sent[-1]["body"] == b'{"old": 1}'
+        for value in (b"no-cache", b"max-age=0, No-Cache"):  # the route waits for revision 2 instead
+            assert ask([(b"cache-control", value)]) == (False, [])
+        assert ask([(b"cache-control", b"max-age=0")])[0]
+    finally:
+        release.set()
+        renderer.join(timeout=10)
+    assert ask([(b"cache-control", b"no-cache")])[1][-1]["body"] == b'{"new": 1}'
+    assert not wants_current(None) and not wants_current("no-store") and wants_current(b"no-cache=\"x\"")
