@@ -10,7 +10,9 @@ validated, converted and scored in the same process that answers the readers), a
 2. **burst**: ``--uploads`` clients upload one realistic run each, all at once, then each uploads
    again as soon as its previous run is processed, until ``--duration`` seconds have passed (the
    catalog's revision moves with every queued, processing and done status, so the leaderboard is
-   re-rendered throughout), while ``wrk`` reads in slices of ``--slice`` seconds.
+   re-rendered throughout), while ``wrk`` reads in slices of ``--slice`` seconds. The uploading
+   clients' threads run niced by ``--uploaders-nice`` (10): they stand for other machines, whose
+   CPU is not the server's.
 
 The reads are a browsing mix, rotated per request by a wrk Lua script: the leaderboard JSON (gzip,
 as browsers ask), the leaderboard page, the run list and one run's JSON. Each slice reports its
@@ -31,6 +33,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import multiprocessing
+import os
 import shutil
 import subprocess
 import sys
@@ -50,6 +53,11 @@ from wavebench.energy.distributions import DISTRIBUTIONS  # noqa: E402
 from wavebench.web.auth import TokenStore  # noqa: E402
 
 P99_GOAL_MS = 100.0
+#: Niceness of the uploading clients' threads (``--uploaders-nice``): they stand for other machines.
+#: On two shared cores, 50 clients reading their files and sending them in the same instant
+#: otherwise take the CPU the server and the readers need, and that shows as read latency in the
+#: first slice (with 0: 88–111 ms there, against 38 ms niced; the other slices alike).
+UPLOADERS_NICE = 10
 #: [ms] each reading client's pause between an answer and its next request (``--think-ms``).
 THINK_MS = 200
 
@@ -68,7 +76,7 @@ end
 
 def _probe_loop(url: str, paths: list[str], every_s: float, stop, started, conn) -> None:
     """The probe's process: read until ``stop`` is set, then send back (samples, errors)."""
-    samples: list[tuple[float, float]] = []
+    samples: list[tuple[float, float, str]] = []
     errors: list[str] = []
     with httpx.Client(base_url=url, timeout=30, headers={"Accept-Encoding": "gzip"}) as c:
         c.get(paths[0])
@@ -83,7 +91,7 @@ def _probe_loop(url: str, paths: list[str], every_s: float, stop, started, conn)
                 status = c.get(path).status_code
             except httpx.HTTPError as exc:
                 status = repr(exc)
-            samples.append((t - t0, (time.monotonic() - t) * 1e3))
+            samples.append((t - t0, (time.monotonic() - t) * 1e3, path))
             if status not in (200, 304):
                 errors.append(f"{path}: {status}")
             stop.wait(every_s)
@@ -99,7 +107,7 @@ class Probe:
 
     def __init__(self, url: str, paths: list[str], every_s: float = 0.01) -> None:
         ctx = multiprocessing.get_context("spawn")
-        self.samples: list[tuple[float, float]] = []
+        self.samples: list[tuple[float, float, str]] = []
         self.errors: list[str] = []
         self.started = ctx.Event()
         self._stop = ctx.Event()
@@ -119,7 +127,11 @@ class Probe:
         self._proc.join(30)
 
     def _within(self, a: float, b: float) -> list[float]:
-        return sorted(ms for t, ms in self.samples if a <= t < b)
+        return sorted(ms for t, ms, _ in self.samples if a <= t < b)
+
+    def slowest(self, a: float, b: float, n: int = 3) -> list[tuple[float, float, str]]:
+        """The ``n`` slowest reads started in [a, b): (time [s], latency [ms], path)."""
+        return sorted((s for s in self.samples if a <= s[0] < b), key=lambda s: -s[1])[:n]
 
     def count(self, a: float, b: float) -> int:
         return len(self._within(a, b))
@@ -155,9 +167,9 @@ class Uploaders:
     """``n`` clients, each uploading a run, waiting until it is processed, and uploading the next."""
 
     def __init__(self, url: str, token: str, files: list[Path], until: float, settle_s: float,
-                 multipart: bool = False) -> None:
+                 multipart: bool = False, nice: int = 0) -> None:
         self.url, self.token, self.files, self.until, self.settle_s = url, token, files, until, settle_s
-        self.multipart = multipart
+        self.multipart, self.nice = multipart, nice
         self.accepted: list[str] = []
         self.refused: list[str] = []
         self.upload_s: list[float] = []
@@ -165,6 +177,8 @@ class Uploaders:
         self._seed = iter(range(10**6))
 
     def _one(self, k: int) -> None:
+        if self.nice:  # Linux: a thread's own priority (its native id is a task id)
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
         with httpx.Client(base_url=self.url, timeout=120, headers={"Authorization": f"Bearer {self.token}"}) as c:
             while time.monotonic() < self.until:
                 path = self.files[k % len(self.files)]
@@ -238,6 +252,8 @@ def main() -> None:
                         help="wavebench serve --workers N (N > 1: the consumer runs beside the server processes)")
     parser.add_argument("--all-reads", action="store_true",
                         help="add the run list and a run's JSON (uncached routes) to the mix")
+    parser.add_argument("--uploaders-nice", type=int, default=UPLOADERS_NICE,
+                        help="niceness of the uploading clients' threads (0: as the server)")
     parser.add_argument("--settle", type=float, default=300.0, help="[s] bound on processing the accepted runs")
     args = parser.parse_args()
 
@@ -270,7 +286,8 @@ def main() -> None:
             reads.start()
             assert probe.started.wait(60), "wrk did not start"
             start = time.monotonic()
-            uploaders = Uploaders(url, token, files, start + args.duration - 2, args.settle, args.multipart)
+            uploaders = Uploaders(url, token, files, start + args.duration - 2, args.settle, args.multipart,
+                                  args.uploaders_nice)
             futures = uploaders.run(args.uploads)
             reads.join(args.duration + 120)
             burst = box[0]
@@ -288,6 +305,9 @@ def main() -> None:
             proc.wait(30)
 
     worst = max(p99 for _, p99, _ in slices)
+    at = max(slices, key=lambda sl: sl[1])[0]
+    print("slowest reads of the worst slice: " + "; ".join(
+        f"{ms:.0f} ms at {t:.2f} s ({path})" for t, ms, path in probe.slowest(at, at + args.slice)))
     uploads = sorted(uploaders.upload_s)
     print(f"burst: {args.uploads} uploading clients, {outcome['done']} runs uploaded and processed exactly once, "
           f"upload answer p50 {uploads[len(uploads) // 2] * 1e3:.0f} ms, max {uploads[-1] * 1e3:.0f} ms")
