@@ -30,10 +30,12 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.parquet as pq
 
 from wavebench.core import trajectory as contract
 
@@ -405,6 +407,19 @@ def decode(table: pa.Table, metadata: Mapping[bytes, bytes] | Mapping[str, str] 
 def plain_schema(schema: pa.Schema, metadata: Mapping[bytes, bytes] | Mapping[str, str] | None = None) -> pa.Schema:
     """The plain schema a compact file's ``schema`` decodes to (names and float64 types)."""
     return decode(schema.empty_table(), metadata).schema
+
+
+def sql_from(path: str | Path) -> str:
+    """A DuckDB ``FROM`` item reading the Parquet file bound to its one ``?`` in the plain form:
+    ``read_parquet(?)`` for a plain file, a sub-query of :func:`sql_select` for a compact one.
+
+    ``con.execute(f"SELECT min(x) FROM {sql_from(path)}", [str(path)])``.
+    """
+    meta = pq.read_metadata(str(path))
+    if not is_compact(meta.metadata):
+        return "read_parquet(?)"
+    schema = meta.schema.to_arrow_schema().with_metadata(meta.metadata or {})
+    return f"(SELECT {sql_select(schema)} FROM read_parquet(?))"
 
 
 def sql_select(schema: pa.Schema) -> str:

@@ -22,14 +22,15 @@ from wavebench.pipeline.store import ObjectStore
 class Converter(Protocol):
     """Validate a trajectory file and write it as contract Parquet (:func:`wavebench.pipeline.readers.convert_to_parquet`)."""
 
-    def __call__(self, src: Path, dst: Path, *, source_id: str, run_id: str, fmt: str | None = None) -> object: ...
+    def __call__(self, src: Path, dst: Path, *, source_id: str, run_id: str, fmt: str | None = None,
+                 reuse: bool = False) -> object: ...
 
 
 class KpiComputer(Protocol):
     """Compute every KPI of a contract Parquet file (:func:`wavebench.pipeline.kpis.compute_kpis`)."""
 
     def __call__(self, parquet_path: Path, scenario: Scenario | None = None, *,
-                 con: duckdb.DuckDBPyConnection | None = None) -> KpiResult: ...
+                 con: duckdb.DuckDBPyConnection | None = None, as_run: str | None = None) -> KpiResult: ...
 
 
 class JobQueue(Protocol):

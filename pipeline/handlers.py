@@ -28,6 +28,7 @@ from typing import Any
 import duckdb
 from pydantic import ValidationError
 
+from wavebench.core import compact
 from wavebench.core.errors import InvalidInput, NotFound, Problem, TrajectoryError
 from wavebench.core.scenarios import UnknownScenario, get_scenario
 from wavebench.pipeline import events, jobs, jobstate, keys, reproduce
@@ -305,7 +306,7 @@ def measures_nothing(con, parquet: str, summary: dict, filename: str) -> Problem
         return None
     w = summary["window"]
     t0, t1, x0, x1 = con.execute("SELECT min(time_step), max(time_step), min(x), max(x) "
-                                 "FROM read_parquet(?)", [parquet]).fetchone()
+                                 f"FROM {compact.sql_from(parquet)}", [parquet]).fetchone()
     return Problem(f"{filename}: the run measures nothing: no vehicle is counted for fuel economy. Its scenario "
                    f"measures after a warm-up of {w['warmup_s']:g} s for a horizon of "
                    f"{w['t_max_s'] - w['warmup_s']:g} s (t in [{w['warmup_s']:g}, {w['t_max_s']:g}] s) "
@@ -341,10 +342,12 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
         stages.end("download")
         _check_provenance(src, metadata)
         stages.end("provenance")
-        parquet = Path(tmp, "converted.parquet")
-        report = deps.convert(src, parquet, source_id=layout.run_id, run_id=layout.run_id, fmt=metadata.format,
-                              limits=ReadLimits.of(deps.settings), work_file=True)
-        stages.end("validate+convert")
+        # A compact file that conversion would not change is validated and read as it is
+        # (report.reused; its ids are set as it is read): only other files are rewritten.
+        report = deps.convert(src, Path(tmp, "converted.parquet"), source_id=layout.run_id, run_id=layout.run_id,
+                              fmt=metadata.format, limits=ReadLimits.of(deps.settings), work_file=True, reuse=True)
+        parquet = Path(report.dst)
+        stages.end("validate" if report.reused else "validate+convert")
         scenario = get_scenario(layout.scenario_id)
         con = duckdb.connect()
         try:
@@ -352,7 +355,7 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
             if misfit:
                 raise TrajectoryError(f"{metadata.filename}: the trajectory does not fit scenario {scenario.id}", misfit)
             stages.end("scenario fit")
-            result = deps.compute(parquet, scenario, con=con)
+            result = deps.compute(parquet, scenario, con=con, as_run=layout.run_id if report.reused else None)
             stages.end("energy+kpis")
             nothing = measures_nothing(con, str(parquet), result.summary, metadata.filename)
             if nothing:
@@ -417,12 +420,11 @@ def derive_trajectories(deps: Deps, scenario_id: str, run_id: str, dest: Path) -
     with tempfile.TemporaryDirectory(prefix="wavebench-derive-") as tmp:
         src = Path(tmp, keys.TRAJECTORY_STEM + keys.trajectory_suffix(raw[0]))
         deps.store.download(raw[0], src)
-        parquet = Path(tmp, "converted.parquet")
-        deps.convert(src, parquet, source_id=run_id, run_id=run_id, fmt=metadata.format,
-                     limits=ReadLimits.of(deps.settings), work_file=True)
+        report = deps.convert(src, Path(tmp, "converted.parquet"), source_id=run_id, run_id=run_id,
+                              fmt=metadata.format, limits=ReadLimits.of(deps.settings), work_file=True, reuse=True)
         con = duckdb.connect()
         try:
-            deps.compute(parquet, get_scenario(scenario_id), con=con)
+            deps.compute(Path(report.dst), get_scenario(scenario_id), con=con, as_run=run_id if report.reused else None)
             return write_trajectory_energy(con, dest)
         finally:
             con.close()

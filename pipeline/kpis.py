@@ -173,7 +173,7 @@ class KpiResult:
 
 def compute_kpis(parquet_path: Path, scenario: Scenario | None = None, *,
                  con: duckdb.DuckDBPyConnection | None = None, params: KpiParams | None = None,
-                 sql_dir: Path = sqlrun.SQL_DIR) -> KpiResult:
+                 sql_dir: Path = sqlrun.SQL_DIR, as_run: str | None = None) -> KpiResult:
     """Compute every KPI of one trajectory file.
 
     Args:
@@ -184,6 +184,10 @@ def compute_kpis(parquet_path: Path, scenario: Scenario | None = None, *,
             in-memory one when omitted.
         params: explicit parameters instead of ``KpiParams.for_scenario(scenario)``.
         sql_dir: folder holding the queries (tests point it at modified copies).
+        as_run: read the file as its conversion for this run id would hold it (for a file that
+            ``convert_to_parquet(reuse=True)`` reused): ``run_id`` and ``source_id`` set to it,
+            and a vehicle's first ``realized_accel``, which our simulator leaves empty and
+            conversion makes 0, read as 0 (the reuse admits no other empty one).
 
     Returns:
         The result. ``summary`` holds ``fuel_economy_mpg``, ``local_fuel_economy_mpg`` and
@@ -210,6 +214,8 @@ def compute_kpis(parquet_path: Path, scenario: Scenario | None = None, *,
             # The compact form's decimals and differences become the plain DOUBLE columns here,
             # once, so every query sees the types of a plain file (wavebench.core.compact).
             source = source.project(compact.sql_select(schema))
+        if as_run is not None:
+            source = source.project(_as_converted(as_run))
         source.create_view("trajectory_source", replace=True)
         values = params.bindings()
         timings: dict[str, float] = {}
@@ -224,6 +230,20 @@ def compute_kpis(parquet_path: Path, scenario: Scenario | None = None, *,
     summary = _summary(tables, values, scenario, QUERY_VERSION, ENERGY_VERSION)
     return KpiResult(summary=summary, tables=tables, query_version=QUERY_VERSION, energy_version=ENERGY_VERSION,
                      timings_s=timings)
+
+
+def _as_converted(run_id: str) -> str:
+    """Select list of the contract's columns as conversion for ``run_id`` writes them (``as_run``)."""
+    literal = "'" + run_id.replace("'", "''") + "'"
+    items = []
+    for name in SCHEMA.names:
+        if name in ("run_id", "source_id"):
+            items.append(f'{literal} AS "{name}"')
+        elif name == "realized_accel":
+            items.append('coalesce("realized_accel", 0.0) AS "realized_accel"')
+        else:
+            items.append(f'"{name}"')
+    return ", ".join(items)
 
 
 def _finite(value: Any) -> bool:

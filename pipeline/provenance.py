@@ -16,7 +16,7 @@ from typing import Any
 
 import duckdb
 
-from wavebench.core import provenance
+from wavebench.core import compact, provenance
 from wavebench.core.errors import InvalidInput, Problem
 from wavebench.core.scenarios import GradeProfile, Scenario, UnknownScenario, get_scenario
 
@@ -149,7 +149,7 @@ def _grade_fit(con: duckdb.DuckDBPyConnection, parquet: str, scenario: Scenario,
     terms = ", ".join([_grade_sql(profile, up), *inside])
     bad, n, x, grade, expected = con.execute(
         f"WITH g AS (SELECT x, road_grade, least({terms}) AS lo, greatest({terms}) AS hi, "
-        f"{_grade_sql(profile, 'x')} AS expected FROM read_parquet(?)), "
+        f"{_grade_sql(profile, 'x')} AS expected FROM {compact.sql_from(parquet)}), "
         f"m AS (SELECT * FROM g WHERE road_grade NOT BETWEEN lo - {GRADE_TOLERANCE!r} AND hi + {GRADE_TOLERANCE!r}) "
         "SELECT (SELECT count(*) FROM m), (SELECT count(*) FROM g WHERE road_grade <> 0), "
         "x, road_grade, expected FROM (SELECT 1) LEFT JOIN (SELECT * FROM m ORDER BY abs(road_grade - expected) DESC, x LIMIT 1) ON true",
@@ -173,18 +173,19 @@ def scenario_fit(con: duckdb.DuckDBPyConnection, parquet: str, scenario: Scenari
     a ``road_grade`` that is written (not 0 everywhere) must follow it (:func:`_grade_fit`).
     """
     problems: list[Problem] = []
+    source = compact.sql_from(parquet)  # a reused compact upload is read decoded
     if step is not None and abs(step - scenario.dt) > STEP_TOLERANCE_S:
         problems.append(Problem(f"the time step is {step:g} s but scenario {scenario.id} steps {scenario.dt:g} s",
                                 file=filename, column="time_step"))
     lo, hi, max_lane = con.execute(
-        "SELECT min(x), max(x), max(lane_id) FROM read_parquet(?)", [parquet]).fetchone()
+        f"SELECT min(x), max(x), max(lane_id) FROM {source}", [parquet]).fetchone()
     if max_lane is not None and max_lane >= scenario.lanes:
         problems.append(Problem(f"lane_id reaches {max_lane} but scenario {scenario.id} has {scenario.lanes} "
                                 f"lane{'s' if scenario.lanes != 1 else ''} (0..{scenario.lanes - 1})",
                                 file=filename, column="lane_id"))
     segments = {s.id for s in scenario.segments}
     edges = [r[0] for r in con.execute(
-        "SELECT DISTINCT edge_id FROM read_parquet(?) WHERE edge_id IS NOT NULL AND edge_id <> '' "
+        f"SELECT DISTINCT edge_id FROM {source} WHERE edge_id IS NOT NULL AND edge_id <> '' "
         "ORDER BY edge_id LIMIT 1000", [parquet]).fetchall()]
     foreign = [e for e in edges if e not in segments and e.rpartition("_")[0] not in segments]
     if foreign:

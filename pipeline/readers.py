@@ -37,6 +37,7 @@ from wavebench.core import compact as compact_form
 from wavebench.core import trajectory as contract
 from wavebench.pipeline.formats import (
     DECODE_ERRORS,
+    PARQUET,
     SUMO_LANE,
     SUMO_LEADER_SPEED,
     LimitExceeded,
@@ -96,6 +97,8 @@ class ConversionReport:
         columns_read: contract columns taken from the file.
         columns_derived: contract columns computed or filled with their default.
         columns_ignored: source columns that are not part of the contract.
+        reused: ``dst`` is ``src`` itself: a compact file that conversion would not have changed
+            (``convert_to_parquet(reuse=True)``), validated and used as it is.
     """
 
     src: str
@@ -110,6 +113,13 @@ class ConversionReport:
     columns_read: tuple[str, ...]
     columns_derived: tuple[str, ...]
     columns_ignored: tuple[str, ...]
+    reused: bool = False
+
+
+#: Columns whose nulls conversion fills (with a default or a derived value). ``realized_accel``
+#: too, but a vehicle's first sample has none in our simulator's files and conversion makes it 0,
+#: which the KPIs' reading of a reused file repeats (``compute_kpis(as_run=...)``).
+_FILLED = ("y", "road_grade", "edge_id", "lane_id", "distance", "relative_position")
 
 
 def _concat(a: Columns, b: Columns) -> Columns:
@@ -203,6 +213,25 @@ class Conversion:
             read.discard("run_id")
         self.columns_read = tuple(c for c in contract.BY_NAME if c in read)
         self.columns_derived = tuple(c for c in contract.BY_NAME if c not in read)
+        #: Contract columns (other than the ids set by argument) whose values this pass made or
+        #: changed: derived, nulls filled, markers nulled, times snapped to the grid, SUMO's units.
+        #: A compact file for which it stays empty is what conversion would write (:attr:`reusable`).
+        self.altered: set[str] = set(self.columns_derived) - {"source_id", "run_id"}
+        if self.spec.is_sumo:
+            self.altered.add("road_grade")
+
+    @property
+    def compact_source(self) -> bool:
+        """Whether the file is a compact Parquet file (``wavebench.core.compact``) with no column
+        outside the contract: the form the pipeline computes from directly when it needs no change."""
+        return (self.spec.fmt == PARQUET and self.spec.compression is None and not self.spec.ignored
+                and compact_form.is_compact(pq.read_metadata(self.spec.path).metadata))
+
+    @property
+    def reusable(self) -> bool:
+        """After a complete pass: whether the file can stand for its conversion (a compact source
+        whose every value conversion kept as it was)."""
+        return not self.altered and self.compact_source
 
     # -- streaming -------------------------------------------------------------------------------
 
@@ -246,6 +275,7 @@ class Conversion:
             if v.problems:
                 continue  # nothing more is written; keep collecting problems
             cols["_accel"], cols["_distance"], cols["_ids"] = steps.accel, steps.distance, ids
+            cols["_first"] = steps.prev_tick < 0
             if not self.whole_steps:
                 yield self._batch(cols)
                 continue
@@ -278,6 +308,13 @@ class Conversion:
         self._last_tick = int(tick[-1])
         self.rows += n
 
+        for name in _FILLED:
+            if name in cols and cols[name].null_count:
+                self.altered.add(name)
+        accel = cols.get("realized_accel")
+        if (accel is not None and accel.null_count and "realized_accel" not in self.altered
+                and (accel.is_null().to_numpy(zero_copy_only=False) & ~cols["_first"]).any()):
+            self.altered.add("realized_accel")  # filled with the derived acceleration
         x = cols["x"]
         position = _filled(cols.get("relative_position"), x, n)
         if SUMO_LANE in cols:
@@ -294,13 +331,18 @@ class Conversion:
         if given is not None and not self.spec.is_sumo and not given.null_count:
             vtype = given  # validated: every value is a type already
         else:
+            self.altered.add("vehicle_type")
             vtype = None if given is None else _types_from(given)
             if vtype is None or vtype.null_count:
                 from_id = _types_from(cols["_ids"]).fill_null("human")
                 vtype = from_id if vtype is None else pc.coalesce(vtype, from_id)
 
+        time_step = tick / TICKS_PER_S
+        if "time_step" not in self.altered and not np.array_equal(
+                time_step, cols["time_step"].to_numpy(zero_copy_only=False)):
+            self.altered.add("time_step")  # snapped to the 0.01 s grid
         out: dict[str, pa.Array] = {
-            "time_step": _floats(tick / TICKS_PER_S),
+            "time_step": _floats(time_step),
             "id": ids,
             "x": x,
             "y": _filled(cols.get("y"), 0.0, n),
@@ -332,6 +374,8 @@ class Conversion:
         out: dict[str, pa.Array] = {}
         # An empty id means "no leader" (the predecessor's files, SUMO's leaderID="").
         given = _no_empty_ids(cols["leader_id"]) if "leader_id" in cols else None
+        if given is not None and given is not cols["leader_id"]:
+            self.altered.add("leader_id")
         speed = cols["speed"].to_numpy(zero_copy_only=False)
         missing = [c for c in NEIGHBOUR_COLUMNS if c not in cols] if self.whole_steps else []
         if given is not None and missing:
@@ -366,14 +410,17 @@ class Conversion:
                 values = cols[name]
                 if no_leader is not None and pc.any(pc.and_(no_leader, values.is_valid())).as_py():
                     values = pc.if_else(no_leader, pa.scalar(None, pa.float64()), values)
+                    self.altered.add(name)
                 out[name] = values
         if given is not None:
             out["leader_id"] = given
         if "follower_id" in cols:
             out["follower_id"] = _no_empty_ids(cols["follower_id"])
+            if out["follower_id"] is not cols["follower_id"]:
+                self.altered.add("follower_id")
         return out
 
-    def report(self, dst: Path | None = None) -> ConversionReport:
+    def report(self, dst: Path | None = None, reused: bool = False) -> ConversionReport:
         """Summary of the pass; call after ``batches()`` is exhausted."""
         def seconds(tick: int | None) -> float | None:
             return None if tick is None else tick / TICKS_PER_S
@@ -383,7 +430,7 @@ class Conversion:
             compression=self.spec.compression, rows=self.rows, vehicles=self.state.vehicles,
             time_start=seconds(self._first_tick), time_end=seconds(self._last_tick), step=self.step,
             columns_read=self.columns_read, columns_derived=self.columns_derived,
-            columns_ignored=self.spec.ignored)
+            columns_ignored=self.spec.ignored, reused=reused)
 
 
 def iter_trajectory(src: Path, fmt: str | None = None, *, source_id: str | None = None,
@@ -410,7 +457,7 @@ def iter_trajectory(src: Path, fmt: str | None = None, *, source_id: str | None 
 def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, run_id: str | None = None,
                        fmt: str | None = None, vehicle_length: float = DEFAULT_VEHICLE_LENGTH_M,
                        limits: ReadLimits | None = None, compact: bool = False,
-                       work_file: bool = False) -> ConversionReport:
+                       work_file: bool = False, reuse: bool = False) -> ConversionReport:
     """Validate ``src`` and write it as Parquet in ``contract.SCHEMA``; nothing is written on failure.
 
     The output goes to a temporary file next to ``dst`` and is renamed onto ``dst`` only when the
@@ -430,6 +477,13 @@ def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, ru
         work_file: ``dst`` is read once on this disk and deleted (the handler's converted file):
             written plain without compression (:data:`WORK_OPTIONS`), which takes about a fifth
             less time than Snappy for twice the bytes.
+        reuse: a compact Parquet file with every contract column and no other
+            (:attr:`Conversion.compact_source`) is validated without writing anything, and when
+            conversion would not have changed a value (:attr:`Conversion.reusable`) the report
+            says ``reused`` and names ``src`` as its ``dst``: the caller reads ``src`` in its place
+            (its ``source_id`` and ``run_id`` are the file's, not the arguments'). Otherwise it is
+            converted as usual, in a second pass. Our simulator's files, as ``wavebench simulate``
+            writes them, are reused: the server does not rewrite them.
 
     Returns:
         What was read and written.
@@ -439,6 +493,13 @@ def convert_to_parquet(src: Path, dst: Path, *, source_id: str | None = None, ru
     """
     dst = Path(dst)
     args = dict(source_id=source_id, run_id=run_id, vehicle_length=vehicle_length, limits=limits)
+    if reuse:
+        conversion = Conversion(src, fmt, **args)
+        if conversion.compact_source and not conversion.altered:
+            for _ in conversion.batches():  # validation only; raises TrajectoryError as a conversion would
+                pass
+            if conversion.reusable:
+                return conversion.report(Path(src), reused=True)
     if compact:
         try:
             return _convert(Conversion(src, fmt, **args), dst, compact=True)

@@ -165,8 +165,9 @@ def reproduce_run(run_id: str, deps) -> dict[str, Any] | None:
                 result = outcome(NOT_CHECKED, f"not checked: its provenance cannot be simulated here ({exc})")
                 deps.states.set_reproduction(run_id, result)
                 return result
-            deps.convert(raw, parquet, source_id=run_id, run_id=run_id, work_file=True)
-            again = fleet_mpg(deps.compute(parquet, scenario).summary)
+            report = deps.convert(raw, parquet, source_id=run_id, run_id=run_id, work_file=True, reuse=True)
+            again = fleet_mpg(deps.compute(Path(report.dst), scenario,
+                                           as_run=run_id if report.reused else None).summary)
         tol = tolerance(prov["engine"])
         numbers = {"submitted_mpg": submitted, "resimulated_mpg": again, "tolerance": tol}
         if again is not None and abs(again - submitted) <= tol * max(abs(again), abs(submitted)):

@@ -216,3 +216,61 @@ def test_result_writer_compact_form_decodes_to_the_plain_one(ring_runs, tmp_path
         assert np.nanmax(np.abs(x - y), initial=0.0) <= 0.5 * scale * (1 + 1e-6), name
     for name in ("id", "model_id", "infeasible"):
         assert back[name].equals(plain[name]), name
+
+
+def test_a_conformant_compact_file_is_reused_and_its_kpis_are_the_conversions(ring_runs, tmp_path) -> None:
+    # Why: the server rewrote every upload, our simulator's compact files too, before the KPIs
+    # read it: about a quarter of the time from upload to leaderboard for a full I-210 run.
+    runs = ring_runs
+    sc, d = runs["scenario"], runs["dir"]
+    reused = convert_to_parquet(runs["compact"], d / "reuse.parquet", source_id="r1", run_id="r1", reuse=True)
+    assert reused.reused and reused.dst == str(runs["compact"]) and not (d / "reuse.parquet").exists()
+    converted = convert_to_parquet(runs["compact"], d / "converted.parquet", source_id="r1", run_id="r1")
+    assert not converted.reused and reused.rows == converted.rows and reused.step == converted.step
+    # The KPIs of the file read as its conversion (ids set, a first sample's empty acceleration 0)
+    # are those of the converted file, to the last bits a double keeps.
+    con = duckdb.connect()
+    try:
+        as_run = compute_kpis(runs["compact"], sc, con=con, as_run="r1")
+        assert con.execute("SELECT DISTINCT run_id, source_id FROM trajectory_source").fetchall() == [("r1", "r1")]
+        assert con.execute("SELECT count(*) FROM trajectory_source WHERE realized_accel IS NULL").fetchone() == (0,)
+    finally:
+        con.close()
+    reference = compute_kpis(converted.dst, sc).summary
+    for key, value in _flat(reference).items():
+        got = _flat(as_run.summary)[key]
+        if isinstance(value, float):
+            assert got == pytest.approx(value, rel=1e-12, abs=1e-12), key
+        else:
+            assert got == value, key
+    # A plain file is converted as before; the compact file written again unchanged is reused
+    # (the control of the cases below, which write it again changed).
+    assert not convert_to_parquet(runs["plain"], d / "p.parquet", reuse=True).reused
+    assert _rewritten(runs["compact"], tmp_path, lambda t: t).reused
+
+
+def _rewritten(src, tmp_path, change) -> object:
+    """``src`` (compact) with ``change`` applied to its plain table, written compact again, then
+    converted with ``reuse``."""
+    table = change(compact.decode(pq.read_table(src), pq.read_metadata(src).metadata))
+    stored = compact.encode(table)
+    path = tmp_path / "changed.parquet"
+    with pq.ParquetWriter(path, stored.schema, **compact.parquet_options(stored.schema)) as w:
+        w.write_table(stored)
+        w.add_key_value_metadata(compact.footer_metadata(table.schema))
+    return convert_to_parquet(path, tmp_path / "out.parquet", reuse=True)
+
+
+@pytest.mark.parametrize("change", [
+    pytest.param(lambda t: t.set_column(t.schema.get_field_index("y"), "y",
+                                        pa.array([None] + [0.0] * (t.num_rows - 1), pa.float64())), id="empty y"),
+    pytest.param(lambda t: t.set_column(t.schema.get_field_index("leader_id"), "leader_id",
+                                        pa.array([""] + t["leader_id"].to_pylist()[1:], pa.string())), id="empty leader"),
+    pytest.param(lambda t: t.set_column(t.schema.get_field_index("realized_accel"), "realized_accel",
+                                        pa.array([None] * t.num_rows, pa.float64())), id="empty accelerations"),
+    pytest.param(lambda t: t.drop_columns(["distance"]), id="no distance column"),
+    pytest.param(lambda t: t.append_column("comment", pa.array(["x"] * t.num_rows)), id="a foreign column"),
+])
+def test_a_compact_file_that_conversion_changes_is_converted(ring_runs, tmp_path, change) -> None:
+    report = _rewritten(ring_runs["compact"], tmp_path, change)
+    assert not report.reused and report.dst == str(tmp_path / "out.parquet") and (tmp_path / "out.parquet").exists()
