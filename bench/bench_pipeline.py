@@ -169,11 +169,14 @@ def simulated_i210(path: Path, duration_s: float | None) -> int:
 
 
 def http_latency(settings_env: dict[str, str], data_dir: Path, path: Path, read_status,
-                 warm: tuple[Path, str]) -> tuple[float, float, dict]:
+                 warm: tuple[Path, str], poll_s: float = 0.5) -> tuple[float, float, dict]:
     """[s] upload-to-done of one run through a real ``wavebench serve`` over loopback HTTP, [s] of
     its upload (until the 202), and the seconds of each processing stage (its ``stages_s``).
     The ``warm`` run (file, scenario) goes first, untimed: the consumers have started and
-    imported what they use when the timed upload begins."""
+    imported what they use when the timed upload begins. The run's status is polled every
+    ``poll_s`` seconds, as ``wavebench submit --wait`` polls it (0.5 s): so the figure may be up to
+    that much late. Polling faster costs the server (and on S3, the object store) a status read
+    each time, which on two shared cores slows the run it waits for."""
     from bench_web import start_server
 
     from wavebench.client import Client
@@ -198,7 +201,7 @@ def http_latency(settings_env: dict[str, str], data_dir: Path, path: Path, read_
             t0 = time.perf_counter()
             accepted = client.submit(path)
             uploaded = time.perf_counter() - t0
-            run = client.wait(accepted["run_id"], timeout_s=1800, poll_s=0.05)
+            run = client.wait(accepted["run_id"], timeout_s=1800, poll_s=poll_s)
             total = time.perf_counter() - t0
             assert run["status"] == "done", run
             return total, uploaded, read_status(accepted["run_id"]).get("stages_s", {})
@@ -211,6 +214,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a 900 s I-210 run instead of the full horizon")
     parser.add_argument("--queue", type=int, default=20, help="runs in the throughput queue")
+    parser.add_argument("--poll", type=float, default=0.5, help="[s] between status reads of the timed run")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="wavebench-bench-") as tmpdir:
         tmp = Path(tmpdir)
@@ -242,7 +246,7 @@ def main() -> None:
             return json.loads(found.read_text())
 
         latencies = {"embedded (HTTP)": http_latency(base_env, local_dir, big, local_status,
-                                                    (small[1], small_scenario))}
+                                                    (small[1], small_scenario), args.poll)}
 
         server, endpoint = start_moto()
         try:
@@ -255,7 +259,7 @@ def main() -> None:
                 latencies["moto S3+SQS (HTTP)"] = http_latency(
                     moto_env, tmp / "moto-http", big,
                     lambda run_id: json.loads(reader.store.get_bytes(keys.status_key(run_id))),
-                    (small[1], small_scenario))
+                    (small[1], small_scenario), args.poll)
             finally:
                 reader.close()
 
