@@ -91,10 +91,16 @@ CONSUMER_NICE = 10
 def _serve_beside(parent: int | None) -> None:
     """Lower this process's priority by :data:`CONSUMER_NICE` (its DuckDB threads with it) and, on
     Linux, ask for a SIGTERM when ``parent`` dies, however it dies (kill -9 included), so that no
-    consumer outlives its server."""
+    consumer outlives its server.
+
+    SIGINT, how the server or study asks its consumers to finish their run and stop, raises
+    KeyboardInterrupt here even when this process was started with SIGINT ignored: a shell
+    starts a background job (``wavebench serve ... &``, ``nohup``) so, the children inherit it, and
+    the consumers then sat out the 20 s stop deadline and were killed."""
     import os
     import signal
 
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     os.nice(CONSUMER_NICE)
     if parent is None:
         return
