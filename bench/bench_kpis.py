@@ -183,7 +183,12 @@ def floor_seconds(path: Path, scenario) -> dict[str, tuple[float, float]]:
 
     - ``fuel``: each measured vehicle's fuel under each registered energy model (the input of the
       headline KPI, network fuel economy per distribution): read, filter, the models, one sum per
-      model and vehicle. Nothing else: no distance, no infeasibility, no last-sample correction.
+      model and vehicle. The models are evaluated by the fastest means we have, the one
+      ``compute_kpis`` uses: every model at once per sample (``wb_sample_energy``, with the
+      maximum accelerations staged once, ``wb_sample_max_accel``). Nothing else: no distance, no
+      infeasibility, no last-sample correction. (Evaluating each model through the dispatching
+      ``wb_fuel_rate_gps(model, v, a)`` instead, as this floor once did, takes longer than all the
+      KPIs: it was no floor.)
     - ``order``: each vehicle's measured samples in time order (a row number per vehicle), which
       cumulative energy and the lane-change count need: read, filter, partition, sort.
 
@@ -192,11 +197,15 @@ def floor_seconds(path: Path, scenario) -> dict[str, tuple[float, float]]:
     window = KpiParams.for_scenario(scenario)
     bind = {"warmup_s": window.warmup_s, "t_max_s": window.t_max_s,
             "x_min_m": window.x_min_m, "x_max_m": window.x_max_m}
-    fuel = ", ".join(f"sum(wb_fuel_rate_gps('{m}', v, a)) AS f{i}" for i, m in enumerate(ENERGY_MODEL_IDS))
+    samples = (f"SELECT hash(id) AS k, speed AS v, {_ACCEL} AS a, atan(coalesce(road_grade, 0.0)) AS g "
+               f"{_MEASURED}")
     return {
-        "fuel": _timed_query(path, f"SELECT count(*), sum(COLUMNS('f[0-9]+')) FROM (SELECT {fuel} "
-                                   f"FROM (SELECT hash(id) AS k, speed AS v, {_ACCEL} AS a {_MEASURED}) GROUP BY k)",
-                             bind),
+        # The measured samples materialised first, as compute_kpis stages them (measured_samples).
+        "fuel": _timed_query(path, f"WITH s AS MATERIALIZED ({samples}), "
+                                   "m AS (SELECT *, wb_sample_max_accel(v, g) AS amax FROM s), "
+                                   "se AS (SELECT k, wb_sample_energy(v, a, g, amax) AS e FROM m), "
+                                   "f AS (SELECT k, sum(COLUMNS(e.*).fuel_rate_gps) FROM se GROUP BY k) "
+                                   "SELECT count(*), sum(COLUMNS(* EXCLUDE (k))) FROM f", bind),
         "order": _timed_query(path, "SELECT count(*), sum(r) FROM (SELECT row_number() OVER "
                                     f"(PARTITION BY hash(id) ORDER BY time_step) AS r {_MEASURED})", bind),
     }
