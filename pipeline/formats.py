@@ -39,6 +39,7 @@ from wavebench.pipeline.settings import (
     MAX_DECOMPRESSED_BYTES,
     MAX_LINE_BYTES,
     MAX_ROWS,
+    MAX_RUN_S,
     MAX_TIME_STEPS,
     MAX_VEHICLES,
     MAX_XML_DEPTH,
@@ -125,6 +126,8 @@ class ReadLimits:
         max_xml_depth: [elements] deepest element nesting of an XML file.
         max_time_steps: [elements] most elements other than vehicle records (``<timestep>``
             mostly) of an XML file.
+        max_run_s: [s] longest the run may take from the start of its reading (0: no limit);
+            the reader checks it between chunks, the handler interrupts the KPI queries at it.
     """
 
     max_line_bytes: int = MAX_LINE_BYTES
@@ -134,6 +137,7 @@ class ReadLimits:
     max_vehicles: int = MAX_VEHICLES
     max_xml_depth: int = MAX_XML_DEPTH
     max_time_steps: int = MAX_TIME_STEPS
+    max_run_s: float = MAX_RUN_S
 
     @classmethod
     def of(cls, settings: PipelineSettings | None) -> ReadLimits:
@@ -148,6 +152,13 @@ class LimitExceeded(TrajectoryError):
 
     def __init__(self, file: str, message: str, row: int | None = None, column: str | None = None) -> None:
         super().__init__(f"{file}: {message}", [Problem(message, file, row, column)])
+
+
+def over_time(file: str, limits: ReadLimits, rows: int | None = None) -> LimitExceeded:
+    """The run took longer than ``max_run_s``: stopped, and rejected."""
+    where = f" (stopped after {rows:,} rows)" if rows else ""
+    return LimitExceeded(file, f"processing took longer than max_run_s = {limits.max_run_s:g} s{where}; nothing of "
+                               "the run is kept: split it into shorter runs, or ask the operator to raise the limit")
 
 
 def too_large(file: str, limits: ReadLimits) -> LimitExceeded:

@@ -17,11 +17,14 @@ versions (or rejected) is left alone, so a redelivered event changes nothing.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
 import tempfile
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +36,7 @@ from wavebench.core.errors import InvalidInput, NotFound, Problem, TrajectoryErr
 from wavebench.core.scenarios import UnknownScenario, get_scenario
 from wavebench.pipeline import events, jobs, jobstate, keys, reproduce
 from wavebench.pipeline.deps import Deps
-from wavebench.pipeline.formats import DECODE_ERRORS, ReadLimits, decode_problem
+from wavebench.pipeline.formats import DECODE_ERRORS, ReadLimits, decode_problem, over_time
 from wavebench.pipeline.kpi_columns import rows_to_table, run_kpis_row
 from wavebench.pipeline.provenance import FROM_RECORD, read_record, resolve, scenario_fit
 from wavebench.pipeline.records import RunMetadata
@@ -342,29 +345,34 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
         stages.end("download")
         _check_provenance(src, metadata)
         stages.end("provenance")
+        # The run's time budget (max_run_s) counts from here: the reader checks it between
+        # chunks, and the queries below are interrupted when it is spent.
+        limits = ReadLimits.of(deps.settings)
+        deadline = time.monotonic() + limits.max_run_s if limits.max_run_s > 0 else None
         # A compact file that conversion would not change is validated and read as it is
         # (report.reused; its ids are set as it is read): only other files are rewritten.
         report = deps.convert(src, Path(tmp, "converted.parquet"), source_id=layout.run_id, run_id=layout.run_id,
-                              fmt=metadata.format, limits=ReadLimits.of(deps.settings), work_file=True, reuse=True)
+                              fmt=metadata.format, limits=limits, work_file=True, reuse=True)
         parquet = Path(report.dst)
         stages.end("validate" if report.reused else "validate+convert")
         scenario = get_scenario(layout.scenario_id)
         con = duckdb.connect()
         try:
-            misfit = scenario_fit(con, str(parquet), scenario, getattr(report, "step", None), metadata.filename)
-            if misfit:
-                raise TrajectoryError(f"{metadata.filename}: the trajectory does not fit scenario {scenario.id}", misfit)
-            stages.end("scenario fit")
-            result = deps.compute(parquet, scenario, con=con, as_run=layout.run_id if report.reused else None)
-            stages.end("energy+kpis")
-            nothing = measures_nothing(con, str(parquet), result.summary, metadata.filename)
-            if nothing:
-                raise TrajectoryError(nothing.message, [nothing])
-            per_sample = None
-            if deps.settings.store_trajectories:
-                per_sample = Path(tmp, "trajectories.parquet")
-                write_trajectory_energy(con, per_sample)
-            stages.end("per-sample export")
+            with _time_budget(con, deadline, metadata.filename, limits):
+                misfit = scenario_fit(con, str(parquet), scenario, getattr(report, "step", None), metadata.filename)
+                if misfit:
+                    raise TrajectoryError(f"{metadata.filename}: the trajectory does not fit scenario {scenario.id}", misfit)
+                stages.end("scenario fit")
+                result = deps.compute(parquet, scenario, con=con, as_run=layout.run_id if report.reused else None)
+                stages.end("energy+kpis")
+                nothing = measures_nothing(con, str(parquet), result.summary, metadata.filename)
+                if nothing:
+                    raise TrajectoryError(nothing.message, [nothing])
+                per_sample = None
+                if deps.settings.store_trajectories:
+                    per_sample = Path(tmp, "trajectories.parquet")
+                    write_trajectory_energy(con, per_sample)
+                stages.end("per-sample export")
         finally:
             con.close()
         ev, qv = result.energy_version, result.query_version
@@ -402,6 +410,25 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
         deps.states.purge(layout)
         return "deleted"
     return "done"
+
+
+@contextlib.contextmanager
+def _time_budget(con: duckdb.DuckDBPyConnection, deadline: float | None, filename: str,
+                 limits: ReadLimits) -> Iterator[None]:
+    """Interrupt the queries on ``con`` when the run's time budget is spent (``max_run_s``), and
+    turn the interruption into the rejection that names the limit."""
+    if deadline is None:
+        yield
+        return
+    timer = threading.Timer(max(0.0, deadline - time.monotonic()), con.interrupt)
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    except duckdb.InterruptException:
+        raise over_time(filename, limits) from None
+    finally:
+        timer.cancel()
 
 
 def derive_trajectories(deps: Deps, scenario_id: str, run_id: str, dest: Path) -> int:

@@ -23,6 +23,7 @@ of the output and the vehicle count.
 from __future__ import annotations
 
 import os
+import time
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -45,6 +46,7 @@ from wavebench.pipeline.formats import (
     SourceSpec,
     decode_problem,
     detect,
+    over_time,
 )
 from wavebench.pipeline.neighbours import (
     DEFAULT_VEHICLE_LENGTH_M,
@@ -192,6 +194,9 @@ class Conversion:
                  limits: ReadLimits | None = None) -> None:
         if not vehicle_length > 0:
             raise ValueError(f"vehicle_length must be > 0 m, got {vehicle_length}")
+        self.limits = limits or ReadLimits()
+        #: When the run's time budget (``max_run_s``, counted from here) is spent; None: no budget.
+        self.deadline = time.monotonic() + self.limits.max_run_s if self.limits.max_run_s > 0 else None
         self.spec: SourceSpec = compact_spec(detect(Path(src), fmt, limits))
         self.source_id, self.run_id, self.vehicle_length = source_id, run_id, vehicle_length
         self.validator = Validator(self.spec.path.name, self.spec.source_names, sumo=self.spec.is_sumo)
@@ -249,6 +254,8 @@ class Conversion:
         unreadable = False  # reading stopped on an error: whole-file checks would mislead
         while not v.full:
             try:
+                if self.deadline is not None and time.monotonic() > self.deadline:
+                    raise over_time(self.spec.path.name, self.limits, self.validator.rows_seen)
                 raw = next(raw_chunks)
             except StopIteration:
                 break

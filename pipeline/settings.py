@@ -37,6 +37,9 @@ MAX_XML_DEPTH = 16
 #: Empty ``<timestep/>`` elements cost parse time without adding rows (about 3 µs each), so
 #: this bounds an FCD file of nothing but steps to a few seconds.
 MAX_TIME_STEPS = 1_000_000
+#: Default of ``max_run_s``: the largest file the other limits admit (50 M rows) is validated,
+#: converted and scored in about 70 s on two cores; ten minutes leaves a loaded machine room.
+MAX_RUN_S = 600.0
 
 # S3's bucket naming rules, minus the rarely used dotted form.
 _BUCKET = re.compile(r"^[a-z0-9][a-z0-9-]{1,61}[a-z0-9]$")
@@ -76,6 +79,9 @@ class PipelineSettings(BaseSettings):
         max_xml_depth: [elements] deepest nesting of elements in a SUMO FCD XML file; a deeper
             element rejects the run. Default ``MAX_XML_DEPTH``. (A DOCTYPE or entity declaration
             is always refused: SUMO never writes one.)
+        max_run_s: [s] longest one run's validation, conversion and KPIs may take (0: no limit);
+            a run past it is stopped where it is, rejected with a reason that names the limit, and
+            nothing of it is stored, so no file holds a consumer for longer. Default ``MAX_RUN_S``.
         max_receives: a message received this many times without success goes to the dead-letter
             queue (SQS: the queue's RedrivePolicy maxReceiveCount).
         visibility_timeout_s: [s] how long a received message stays hidden; a worker killed
@@ -132,6 +138,7 @@ class PipelineSettings(BaseSettings):
     max_vehicles: int = Field(default=MAX_VEHICLES, ge=1)
     max_xml_depth: int = Field(default=MAX_XML_DEPTH, ge=3, le=1000)
     max_time_steps: int = Field(default=MAX_TIME_STEPS, ge=2)
+    max_run_s: float = Field(default=MAX_RUN_S, ge=0, le=86400)
     max_receives: int = Field(default=5, ge=1, le=1000)
     visibility_timeout_s: int = Field(default=300, ge=1, le=43200)
     retry_delay_s: int = Field(default=2, ge=0, le=43200)
