@@ -11,11 +11,13 @@ never wait on an age refresh. One reader computes a missing or outdated entry; t
 wait for it: while it renders they get the body it replaces, when there is one (a burst of
 uploads moves the revision every few hundred milliseconds, and each re-render used to hold up
 every reader that arrived during it). Only the first read of a key waits for its whole render. The
-reader that starts a re-render waits for it at most ``wait_s`` (the leaderboard route passes
-``render_wait_s``, 0.05 s by default) and is then given the body it replaces, while the render goes
-on in a thread of its own and is kept when done: re-rendering 500 runs takes about 0.1 s, more
-on a busy machine, and every ranking change made one reader wait that long. So an answer is at
-most one render behind the catalog, and a change shows to every reader once its render is done.
+reader that starts a re-render of a key whose ranking is changing fast (rendered
+:data:`BURST_RENDERS` times in :data:`BURST_WINDOW_S`: a burst of uploads) waits for it at most
+``wait_s`` (the leaderboard route passes ``render_wait_s``, 0.05 s by default) and is then given
+the body it replaces, while the render goes on in a thread of its own and is kept when done:
+re-rendering 500 runs takes about 0.1 s, more on a busy machine, and in a burst every ranking
+change made one reader wait that long. So during a burst an answer is at most one render behind
+the catalog; when the ranking changes now and then, the reader after a change gets it.
 A reader that must see its own change (``Cache-Control: no-cache`` on the request, which the
 Python client sends) waits for the render in progress instead (``wait_s=None``), as does the
 agreement shared by a scenario's leaderboards, which must be that of the revision rendered.
@@ -33,10 +35,18 @@ import hashlib
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
 
 log = logging.getLogger(__name__)
+
+#: A key is in a burst of changes while it was re-rendered this many times within
+#: :data:`BURST_WINDOW_S`: only then does the reader that starts its next render wait at most
+#: ``wait_s`` (a burst of uploads re-renders a 500-run leaderboard about twice a second).
+BURST_RENDERS = 3
+#: [s] see :data:`BURST_RENDERS`.
+BURST_WINDOW_S = 10.0
 
 #: Longest a rendered leaderboard is served without being recomputed [s]. The revision sees
 #: every catalog change, so this only bounds how long a change made elsewhere can hide.
@@ -90,6 +100,7 @@ class RenderCache:
         self._entries: dict[Hashable, _Entry] = {}
         self._locks: dict[Hashable, threading.Lock] = {}
         self._guard = threading.Lock()
+        self._renders: dict[Hashable, deque] = {}  # completion times of each key's last renders
 
     def _lock(self, key: Hashable) -> threading.Lock:
         with self._guard:
@@ -97,7 +108,9 @@ class RenderCache:
 
     def _render(self, key: Hashable, fingerprint: Hashable, render: Callable[[], bytes]) -> Rendered:
         rendered = Rendered.of(render())
-        self._entries[key] = _Entry(fingerprint, time.monotonic(), rendered)
+        now = time.monotonic()
+        self._entries[key] = _Entry(fingerprint, now, rendered)
+        self._renders.setdefault(key, deque(maxlen=BURST_RENDERS)).append(now)
         return rendered
 
     def _refresh(self, key: Hashable, fingerprint: Hashable, render: Callable[[], bytes]) -> None:
@@ -126,6 +139,12 @@ class RenderCache:
         if entry.fingerprint != fingerprint and (current_only or not self._rendering(key)):
             return None
         return entry.rendered
+
+    def in_burst(self, key: Hashable) -> bool:
+        """Whether ``key`` was rendered :data:`BURST_RENDERS` times within the last
+        :data:`BURST_WINDOW_S` seconds: its ranking is changing fast."""
+        done = self._renders.get(key)
+        return done is not None and len(done) == BURST_RENDERS and time.monotonic() - done[0] <= BURST_WINDOW_S
 
     def _rendering(self, key: Hashable) -> bool:
         """Whether a reader is rendering ``key`` now (so others are given the entry it replaces)."""
@@ -164,10 +183,11 @@ class RenderCache:
             wait_s: [s] None: the body of ``fingerprint`` itself, waiting for a render in progress
                 or rendering it (what a reader that must see its own change asks for). A number:
                 while another reader renders, the body that render replaces at once; and when this
-                reader starts the render and there is a body to replace, the render runs in a
-                thread of its own and this reader waits at most ``wait_s`` for it, then gets the
-                body it replaces (an error of a render that ends within the wait propagates; a later
-                one is logged and the entry dropped, so the next reader renders again).
+                reader starts the render of a key in a burst of changes (:meth:`in_burst`), the
+                render runs in a thread of its own and this reader waits at most ``wait_s`` for
+                it, then gets the body it replaces (an error of a render that ends within the wait
+                propagates; a later one is logged and the entry dropped, so the next reader renders
+                again). Outside a burst the reader that starts a render waits for it.
         """
         current_only = wait_s is None
         cached = self.peek(key, fingerprint, render, current_only)
@@ -180,7 +200,7 @@ class RenderCache:
                 return entry.rendered
             lock.acquire()
         entry = self._entries.get(key)  # another reader may have rendered it meanwhile
-        if not current_only and entry is not None and entry.fingerprint != fingerprint:
+        if not current_only and entry is not None and entry.fingerprint != fingerprint and self.in_burst(key):
             return self._render_within(key, fingerprint, render, lock, wait_s, entry.rendered)
         try:
             if entry is not None and entry.fingerprint == fingerprint:

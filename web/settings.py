@@ -27,9 +27,10 @@ class WebSettings(PipelineSettings):
             turn (receiving the body takes none: a slow client holds no turn). The provenance
             check and the store write of an upload run on threads that take the interpreter in
             turns with the event loop, so fifty at once made every read wait behind fifty threads.
-        render_wait_s: [s] longest the reader that starts a leaderboard's re-render waits for it
-            before it is given the body the render replaces (:mod:`wavebench.web.cache`); the
-            render goes on and is served once done. A first render is always waited for.
+        render_wait_s: [s] in a burst of changes, longest the reader that starts a leaderboard's
+            re-render waits for it before it is given the body the render replaces
+            (:mod:`wavebench.web.cache`); the render goes on and is served once done. Outside a
+            burst, and for a first render, the reader waits for the render.
     """
 
     run_consumer: bool = True

@@ -7,7 +7,7 @@ import threading
 
 import pytest
 
-from wavebench.web.cache import RenderCache
+from wavebench.web.cache import BURST_RENDERS, RenderCache
 
 
 def test_same_fingerprint_is_served_from_cache_and_a_new_one_renders():
@@ -118,9 +118,27 @@ def test_while_one_reader_renders_a_new_revision_the_others_get_the_body_it_repl
 
 
 
-def test_the_reader_that_starts_a_re_render_waits_at_most_wait_s_and_the_render_is_kept():
+def _burst(cache: RenderCache, key: str, last: bytes) -> int:
+    """Render ``key`` BURST_RENDERS times at once, the last body ``last``; returns its fingerprint."""
+    for k in range(BURST_RENDERS - 1):
+        cache.get(key, -1 - k, lambda: b"earlier")
+    cache.get(key, 1, lambda: last)
+    assert cache.in_burst(key)
+    return 1
+
+
+def test_outside_a_burst_the_reader_that_starts_a_re_render_waits_for_it():
+    # Why: a researcher whose run just finished read the leaderboard without it (the body the
+    # render replaced), when nothing else was changing it.
     cache = RenderCache(max_age_s=60)
     cache.get("k", 1, lambda: b"old")
+    assert not cache.in_burst("k")
+    assert cache.get("k", 2, lambda: b"new", wait_s=0).body == b"new"
+
+
+def test_the_reader_that_starts_a_re_render_waits_at_most_wait_s_and_the_render_is_kept():
+    cache = RenderCache(max_age_s=60)
+    _burst(cache, "k", b"old")
     release, started = threading.Event(), threading.Event()
 
     def slow():
@@ -150,7 +168,7 @@ def test_the_reader_that_starts_a_re_render_waits_at_most_wait_s_and_the_render_
 
 def test_a_re_render_that_fails_within_the_wait_raises_and_one_that_fails_later_is_dropped():
     cache = RenderCache(max_age_s=60)
-    cache.get("k", 1, lambda: b"old")
+    _burst(cache, "k", b"old")
 
     def broken():
         raise RuntimeError("boom")

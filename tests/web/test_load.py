@@ -101,7 +101,9 @@ def test_an_upload_burst_loses_nothing_and_every_read_answers(tmp_path, pick_por
             listed = [r["run_id"] for r in c.get("/api/v1/runs?limit=5000").json()]
             assert all(c.get(f"/api/v1/runs/{run_id}").json()["status"] == "done" for run_id in accepted)
             for distribution in DISTRIBUTIONS:
-                rows = c.get(f"/api/v1/leaderboard/{SCENARIO}", params={"distribution": distribution}).json()["rows"]
+                # no-cache: the ranking as it is now; after a burst a plain read may be one render behind
+                rows = c.get(f"/api/v1/leaderboard/{SCENARIO}", params={"distribution": distribution},
+                             headers={"Cache-Control": "no-cache"}).json()["rows"]
                 ranked = [row["run_id"] for row in rows]
                 assert all(ranked.count(run_id) == 1 for run_id in accepted), distribution
         assert sorted(set(accepted)) == sorted(accepted) and all(listed.count(r) == 1 for r in accepted)
