@@ -21,6 +21,7 @@ SUMO never writes one.
 from __future__ import annotations
 
 import gzip
+import time
 import xml.etree.ElementTree as ET
 import zlib
 from collections.abc import Iterator
@@ -145,6 +146,11 @@ class ReadLimits:
         if settings is None:
             return cls()
         return cls(**{f.name: getattr(settings, f.name) for f in fields(cls)})
+
+    def deadline(self) -> float | None:
+        """When a run whose reading starts now has spent ``max_run_s`` (``time.monotonic``); None
+        without a budget."""
+        return time.monotonic() + self.max_run_s if self.max_run_s > 0 else None
 
 
 class LimitExceeded(TrajectoryError):

@@ -348,7 +348,7 @@ def _compute_and_store(deps: Deps, layout: keys.RunKeys, doc: dict, metadata, me
         # The run's time budget (max_run_s) counts from here: the reader checks it between
         # chunks, and the queries below are interrupted when it is spent.
         limits = ReadLimits.of(deps.settings)
-        deadline = time.monotonic() + limits.max_run_s if limits.max_run_s > 0 else None
+        deadline = limits.deadline()
         # A compact file that conversion would not change is validated and read as it is
         # (report.reused; its ids are set as it is read): only other files are rewritten.
         report = deps.convert(src, Path(tmp, "converted.parquet"), source_id=layout.run_id, run_id=layout.run_id,

@@ -22,6 +22,7 @@ of the output and the vehicle count.
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 import uuid
@@ -196,7 +197,7 @@ class Conversion:
             raise ValueError(f"vehicle_length must be > 0 m, got {vehicle_length}")
         self.limits = limits or ReadLimits()
         #: When the run's time budget (``max_run_s``, counted from here) is spent; None: no budget.
-        self.deadline = time.monotonic() + self.limits.max_run_s if self.limits.max_run_s > 0 else None
+        self.deadline = self.limits.deadline()
         self.spec: SourceSpec = compact_spec(detect(Path(src), fmt, limits))
         self.source_id, self.run_id, self.vehicle_length = source_id, run_id, vehicle_length
         self.validator = Validator(self.spec.path.name, self.spec.source_names, sumo=self.spec.is_sumo)
@@ -225,7 +226,7 @@ class Conversion:
         if self.spec.is_sumo:
             self.altered.add("road_grade")
 
-    @property
+    @functools.cached_property
     def compact_source(self) -> bool:
         """Whether the file is a compact Parquet file (``wavebench.core.compact``) with no column
         outside the contract: the form the pipeline computes from directly when it needs no change."""

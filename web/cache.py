@@ -194,7 +194,7 @@ class RenderCache:
         if cached is not None:
             return cached
         lock = self._lock(key)
-        if current_only or not lock.acquire(blocking=False):
+        if not lock.acquire(blocking=False):
             entry = self._entries.get(key)
             if entry is not None and not current_only:  # rendered by another reader now: not worth waiting for
                 return entry.rendered

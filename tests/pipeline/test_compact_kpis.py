@@ -183,14 +183,19 @@ def test_converter_falls_back_to_plain_for_values_the_integers_cannot_hold(tmp_p
     assert pq.read_table(report.dst)["x"].to_pylist() == [5000000.0, 5000000.1]
 
 
+def _write_compact(path, stored: pa.Table, plain: pa.Schema):
+    """Write ``stored`` (compact columns) to ``path`` with the footer record of ``plain``; returns ``path``."""
+    with pq.ParquetWriter(path, stored.schema, **compact.parquet_options(stored.schema)) as w:
+        w.write_table(stored)
+        w.add_key_value_metadata(compact.footer_metadata(plain))
+    return path
+
+
 def test_a_compact_file_missing_a_reference_is_rejected_with_a_problem(tmp_path) -> None:
     table = pa.table({"time_step": [0.0, 0.4], "id": ["human_0", "human_0"], "x": [1.0, 2.0], "speed": [1.0, 1.0],
                       "realized_accel": [0.0, 0.1], "target_accel_with_noise_with_failsafe": [0.0, 0.1]})
     stored = compact.encode(table).drop_columns(["target_accel_with_noise_with_failsafe"])
-    path = tmp_path / "broken.parquet"
-    with pq.ParquetWriter(path, stored.schema, **compact.parquet_options(stored.schema)) as w:
-        w.write_table(stored)
-        w.add_key_value_metadata(compact.footer_metadata(table.schema))
+    path = _write_compact(tmp_path / "broken.parquet", stored, table.schema)
     with pytest.raises(TrajectoryError, match="reference is not in the file"):
         convert_to_parquet(path, tmp_path / "out.parquet")
     assert not (tmp_path / "out.parquet").exists()
@@ -253,11 +258,7 @@ def _rewritten(src, tmp_path, change) -> object:
     """``src`` (compact) with ``change`` applied to its plain table, written compact again, then
     converted with ``reuse``."""
     table = change(compact.decode(pq.read_table(src), pq.read_metadata(src).metadata))
-    stored = compact.encode(table)
-    path = tmp_path / "changed.parquet"
-    with pq.ParquetWriter(path, stored.schema, **compact.parquet_options(stored.schema)) as w:
-        w.write_table(stored)
-        w.add_key_value_metadata(compact.footer_metadata(table.schema))
+    path = _write_compact(tmp_path / "changed.parquet", compact.encode(table), table.schema)
     return convert_to_parquet(path, tmp_path / "out.parquet", reuse=True)
 
 

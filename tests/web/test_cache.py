@@ -10,6 +10,13 @@ import pytest
 from wavebench.web.cache import BURST_RENDERS, RenderCache
 
 
+def _join(name: str) -> None:
+    """Wait (boundedly) for the cache's background threads called ``name``."""
+    for t in threading.enumerate():
+        if t.name == name:
+            t.join(timeout=10)
+
+
 def test_same_fingerprint_is_served_from_cache_and_a_new_one_renders():
     cache, calls = RenderCache(max_age_s=60), []
 
@@ -31,9 +38,7 @@ def test_an_old_entry_is_served_once_more_while_it_is_refreshed():
     first = cache.get("k", 1, lambda: b"v%d" % next(n))
     assert first.body == b"v0"
     assert cache.get("k", 1, lambda: b"v%d" % next(n)).body == b"v0"  # stale, refresh started
-    for t in threading.enumerate():
-        if t.name == "render-cache-refresh":
-            t.join(timeout=10)
+    _join("render-cache-refresh")
     assert cache.get("k", 1, lambda: b"never").body != b"v0"
 
 
@@ -118,13 +123,12 @@ def test_while_one_reader_renders_a_new_revision_the_others_get_the_body_it_repl
 
 
 
-def _burst(cache: RenderCache, key: str, last: bytes) -> int:
-    """Render ``key`` BURST_RENDERS times at once, the last body ``last``; returns its fingerprint."""
+def _burst(cache: RenderCache, key: str, last: bytes) -> None:
+    """Render ``key`` BURST_RENDERS times at once, the last body ``last`` under fingerprint 1."""
     for k in range(BURST_RENDERS - 1):
         cache.get(key, -1 - k, lambda: b"earlier")
     cache.get(key, 1, lambda: last)
     assert cache.in_burst(key)
-    return 1
 
 
 def test_outside_a_burst_the_reader_that_starts_a_re_render_waits_for_it():
@@ -157,9 +161,7 @@ def test_the_reader_that_starts_a_re_render_waits_at_most_wait_s_and_the_render_
 
     assert cache.get("k", 2, never, wait_s=0.01).body == b"old"
     release.set()
-    for t in threading.enumerate():
-        if t.name == "render-cache-render":
-            t.join(timeout=10)
+    _join("render-cache-render")
     assert cache.get("k", 2, never, wait_s=0.01).body == b"new"
     # A render done within the wait is what the reader gets; a first read always waits.
     assert cache.get("k", 3, lambda: b"quick", wait_s=10).body == b"quick"
@@ -184,9 +186,7 @@ def test_a_re_render_that_fails_within_the_wait_raises_and_one_that_fails_later_
 
     assert cache.get("k", 3, late, wait_s=0.01).body == b"fixed"
     release.set()
-    for t in threading.enumerate():
-        if t.name == "render-cache-render":
-            t.join(timeout=10)
+    _join("render-cache-render")
     # The failed render left no entry: the next reader renders (and waits, there being no body).
     assert cache.fresh("k", 3) is None
     assert cache.get("k", 3, lambda: b"again", wait_s=0).body == b"again"
